@@ -1,0 +1,5 @@
+"""`python -m dpmpb` runs the command line."""
+
+from dpmpb.cli import main
+
+main()

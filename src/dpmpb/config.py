@@ -1,0 +1,494 @@
+"""The configuration: one YAML file, validated by pydantic, every field documented with its default.
+
+A minimal file names the signals; every other section has defaults::
+
+    signals:
+      - {name: q, kind: state, dim: 2}
+      - {name: dq, kind: state, dim: 2}
+      - {name: tau, kind: control, dim: 2, min: -1.0, max: 1.0}
+    model: {pb_dim: 2, units: [32, 32, 32, 32, 32, 32, 32, 32], mean_variance: false}
+    train: {n_step: 10, n_burn: 5, batch: 64, epochs: 100, lr: 0.001, l_thre: 0.3, seed: 0}
+
+`load_config` refuses an unknown key, a wrong type, a missing signal, a control signal without a range,
+`min >= max` or a non-positive size with a `ConfigError` that names the file and the field.
+"""
+
+from __future__ import annotations
+
+import difflib
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from dpmpb.errors import ConfigError
+
+PositiveInt = Annotated[int, Field(gt=0)]
+NonNegativeInt = Annotated[int, Field(ge=0)]
+PositiveFloat = Annotated[float, Field(gt=0)]
+NonNegativeFloat = Annotated[float, Field(ge=0)]
+
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+CLASS_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
+"""A condition (class) name: a folder name under DATA/, e.g. `hammer`, `cylinder-L`, `spine+5_ankle-5`."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True, validate_assignment=True)
+
+
+class Signal(_Section):
+    """A named group of dimensions: part of the state `s` or of the control input `u`."""
+
+    name: str
+    """Signal name, e.g. `q`; the data columns are `<name>_0 ... <name>_<dim-1>` unless `columns` is given."""
+    kind: Literal["state", "control"]
+    """`state` (sensed, part of s) or `control` (commanded, part of u)."""
+    dim: PositiveInt
+    """Number of dimensions."""
+    min: float | list[float] | None = None
+    """Lower bound of a control signal (one value or one per dimension), in the data's units. Required for control."""
+    max: float | list[float] | None = None
+    """Upper bound of a control signal (one value or one per dimension), in the data's units. Required for control."""
+    columns: list[str] | None = None
+    """Explicit column names in the episode files, `dim` of them, replacing `<name>_<i>`."""
+
+    @field_validator("name")
+    @classmethod
+    def _identifier(cls, v: str) -> str:
+        if not _NAME.match(v):
+            raise ValueError(f"signal name {v!r} must start with a letter and hold only letters, digits and '_'")
+        return v
+
+    @model_validator(mode="after")
+    def _shape(self) -> Signal:
+        if self.columns is not None and len(self.columns) != self.dim:
+            raise ValueError(f"signal {self.name!r}: columns lists {len(self.columns)} names but dim is {self.dim}")
+        for side in ("min", "max"):
+            v = getattr(self, side)
+            if isinstance(v, list) and len(v) != self.dim:
+                raise ValueError(f"signal {self.name!r}: {side} has {len(v)} values but dim is {self.dim}")
+        if self.kind == "control":
+            if self.min is None or self.max is None:
+                raise ValueError(
+                    f"control signal {self.name!r} needs a range: add min: and max: (random motion draws inside it "
+                    "and the controller clips to it)"
+                )
+        if self.min is not None and self.max is not None:
+            lo, hi = self.bounds()
+            bad = [i for i in range(self.dim) if not lo[i] < hi[i]]
+            if bad:
+                i = bad[0]
+                raise ValueError(f"signal {self.name!r}: min must be < max (dimension {i}: {lo[i]} >= {hi[i]})")
+        return self
+
+    @property
+    def column_names(self) -> list[str]:
+        """The episode-file columns of this signal, in dimension order."""
+        return list(self.columns) if self.columns else [f"{self.name}_{i}" for i in range(self.dim)]
+
+    def bounds(self) -> tuple[list[float], list[float]]:
+        """(min, max) per dimension; raises if the signal has no range."""
+        if self.min is None or self.max is None:
+            raise ConfigError(f"signal {self.name!r} has no range (min/max)")
+
+        def per_dim(v: float | list[float]) -> list[float]:
+            return [float(x) for x in v] if isinstance(v, list) else [float(v)] * self.dim
+
+        return per_dim(self.min), per_dim(self.max)
+
+
+class ModelConfig(_Section):
+    """The network: `[N_in, e1, e2, e3, l1, l2, d1, d2, d3, N_out]`, tanh FC, two LSTMs, tanh FC, linear out."""
+
+    pb_dim: PositiveInt = 2
+    """Dimension of the parametric bias p (2 to 8 in the paper): a little smaller than the expected changes."""
+    units: list[PositiveInt] = Field(default_factory=lambda: [50, 20, 10, 10, 10, 10, 20, 50])
+    """Eight hidden sizes `[e1, e2, e3, l1, l2, d1, d2, d3]` (l1, l2 are the LSTMs); default: the Fetch paper's."""
+    mean_variance: bool = False
+    """Output a mean and a variance per output dimension, trained by Gaussian NLL (stochastic dynamics)."""
+    var_min: PositiveFloat = 1e-4
+    """Floor on the predicted variance, in normalised units (mean-variance models)."""
+
+    @field_validator("units")
+    @classmethod
+    def _eight(cls, v: list[int]) -> list[int]:
+        if len(v) != 8:
+            raise ValueError(f"units must list 8 sizes [e1, e2, e3, l1, l2, d1, d2, d3], got {len(v)}")
+        return v
+
+
+class TrainConfig(_Section):
+    """The Network Trainer: Adam on the weights W and the table of p_k jointly."""
+
+    n_step: PositiveInt = 10
+    """Expansion steps per window: predicted s is fed back, u comes from the data."""
+    n_burn: NonNegativeInt = 5
+    """Burn-in steps per window: observed data warms the LSTM state before the expansion."""
+    batch: PositiveInt = 64
+    """Windows per minibatch."""
+    epochs: PositiveInt = 100
+    """Passes over all windows of the training episodes."""
+    lr: PositiveFloat = 1e-3
+    """Adam learning rate of the weights W."""
+    pb_lr: PositiveFloat | None = None
+    """Adam learning rate of the p_k table (default: `lr`). A larger one helps PB code the condition."""
+    pb_l2: NonNegativeFloat = 0.0
+    """Penalty `pb_l2 * mean_k |p_k|^2` added to the loss; keeps PB small so that it cannot memorise episodes."""
+    weight_decay: NonNegativeFloat = 0.0
+    """Decoupled weight decay on W (AdamW); never applied to PB."""
+    dropout: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    """Dropout rate on the hidden FC layers during training."""
+    grad_clip: PositiveFloat | None = 1.0
+    """Clip the global gradient norm to this value (none: no clipping)."""
+    burn_loss: bool = False
+    """Also score the one-step predictions made during the burn-in."""
+    stride: PositiveInt = 1
+    """Distance in steps between the starts of consecutive windows."""
+    val_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.2
+    """Fraction of each class's episodes held out for validation (at least one episode of a class stays in training)."""
+    l_thre: PositiveFloat = 0.3
+    """Structure selection: a signal is kept in the output when its loss L_n (normalised units) is below this."""
+    structure: Literal["auto", "STM", "CTM"] = "auto"
+    """`auto`: choose by structure selection; `STM` / `CTM`: skip it and use that output."""
+    select_epochs: PositiveInt | None = None
+    """Epochs of the structure-selection run (default: `epochs`)."""
+    std_floor: PositiveFloat = 1e-3
+    """Normalisation: floor on each dimension's std, relative to the largest std within the same signal."""
+    seed: int = 0
+    """Seed of the initial weights, the validation split and the minibatch order."""
+
+
+class ObjectiveTerm(_Section):
+    """One term of a control objective h_loss over a named signal of the predicted sequence."""
+
+    term: Literal["target", "minimize", "maximize", "smooth", "variance"]
+    """`target`: error to `ref`; `minimize` / `maximize`: the value; `smooth`: change between steps; `variance`:
+    predicted variance (mean-variance models)."""
+    signal: str
+    """Name of a state or control signal."""
+    weight: float = 1.0
+    """Weight of the term (a negative weight turns minimise into maximise)."""
+    dims: list[float] | None = None
+    """Per-dimension weights (one per dimension of the signal)."""
+    ref: float | list[float] | list[list[float]] | None = None
+    """Reference of a `target` term, in the data's units: a value, one per dimension, or a sequence (horizon x dim).
+    Omitted: the caller sets it at every step (e.g. the initial state for grasp keeping)."""
+    above: float = 1.0
+    """Asymmetric weight where the prediction is above the reference (target terms)."""
+    below: float = 1.0
+    """Asymmetric weight where the prediction is below the reference (target terms)."""
+    norm: Literal["l2", "squared"] = "l2"
+    """`l2`: the paper's ||.||_2 over the whole term; `squared`: sum of squares."""
+    period: PositiveInt | None = None
+    """Time mask: count only every `period`-th step of the horizon (shifted each control step)."""
+    start: NonNegativeInt = 0
+    """First step of the horizon that the term covers."""
+    normalized: bool = True
+    """Evaluate on normalised values (the network's units); false: in the data's units."""
+
+
+class OnlineConfig(_Section):
+    """The Online PB Updater: MomentumSGD on p alone over windows of a FIFO buffer of recent steps."""
+
+    n_thre: PositiveInt = 20
+    """Updates start once the buffer holds this many steps."""
+    n_max: PositiveInt = 200
+    """Buffer size: the newest `n_max` steps are kept."""
+    batch: PositiveInt = 16
+    """Windows per update."""
+    epochs: PositiveInt = 3
+    """Gradient steps per new step."""
+    lr: PositiveFloat = 0.01
+    """MomentumSGD learning rate."""
+    momentum: Annotated[float, Field(ge=0, lt=1)] = 0.9
+    """MomentumSGD momentum."""
+    init: str = "mean"
+    """Initial p: `mean` of the trained p_k, `zeros`, or the name of a trained class (its centroid)."""
+    n_step: PositiveInt | None = None
+    """Expansion steps per window (default: train.n_step)."""
+    n_burn: NonNegativeInt | None = None
+    """Burn-in steps per window (default: train.n_burn)."""
+    objective: list[ObjectiveTerm] = Field(default_factory=list)
+    """Extra terms on the model's own rollout (e.g. maximise predicted control velocity for a motion style)."""
+    rollout_weight: NonNegativeFloat = 1.0
+    """Weight of the prediction-error term of the update loss."""
+    fit_epochs: PositiveInt = 300
+    """Offline PB fitting (`fit-pb`): gradient steps over all windows of the given episodes."""
+
+    @model_validator(mode="after")
+    def _sizes(self) -> OnlineConfig:
+        if self.n_thre > self.n_max:
+            raise ValueError(f"n_thre ({self.n_thre}) must not exceed n_max ({self.n_max})")
+        return self
+
+
+class ControlConfig(_Section):
+    """The Controller: forward propagation (CTM) or gradient descent on u over the horizon (STM)."""
+
+    horizon: PositiveInt = 8
+    """Control horizon N: expansion steps of the predicted sequence."""
+    n_batch: PositiveInt = 4
+    """Learning rates tried per epoch: gamma_i = gamma_max * 2**-i, i < n_batch (gamma = 0 is always a candidate)."""
+    n_epoch: PositiveInt = 3
+    """Gradient epochs per control step."""
+    gamma_max: PositiveFloat = 0.1
+    """Largest learning rate."""
+    normalize_grad: bool = False
+    """Use g/|g| instead of g (the hand paper)."""
+    objective: list[ObjectiveTerm] = Field(default_factory=list)
+    """The task loss h_loss: a sum of terms."""
+
+
+class AnomalyConfig(_Section):
+    """The Anomaly Detector: Mahalanobis distance of the one-step prediction error."""
+
+    per_signal: bool = True
+    """Also score every state signal on its own."""
+    sigma: PositiveFloat = 3.0
+    """Threshold = mean + sigma * std of d on the calibration data."""
+    ridge: NonNegativeFloat = 1e-6
+    """Added to the diagonal of Sigma before inversion."""
+    threshold: PositiveFloat | None = None
+    """A given threshold on d, replacing mean + sigma * std."""
+
+
+class EnvConfig(_Section):
+    """Maps a Gymnasium environment's observation and action vectors onto the signals."""
+
+    observation: dict[str, list[NonNegativeInt]] = Field(default_factory=dict)
+    """State signal -> indices into the observation vector, one per dimension."""
+    action: dict[str, list[NonNegativeInt]] = Field(default_factory=dict)
+    """Control signal -> indices into the action vector, one per dimension."""
+    entry: str | None = None
+    """Default environment: a registered Gymnasium id or `package.module:callable`."""
+    period: PositiveFloat | None = None
+    """Control period in seconds (default: the environment's own step)."""
+
+
+class Config(_Section):
+    """A whole dpmpb configuration."""
+
+    signals: list[Signal]
+    """The state and control signals, in the order they form x = (s, u)."""
+    model: ModelConfig = Field(default_factory=ModelConfig)
+    """Network sizes and output form."""
+    train: TrainConfig = Field(default_factory=TrainConfig)
+    """Network Trainer and structure selection."""
+    online: OnlineConfig = Field(default_factory=OnlineConfig)
+    """Online PB Updater and offline PB fitting."""
+    control: ControlConfig = Field(default_factory=ControlConfig)
+    """Controller and its objective."""
+    anomaly: AnomalyConfig = Field(default_factory=AnomalyConfig)
+    """Anomaly Detector."""
+    env: EnvConfig | None = None
+    """Gymnasium environment mapping (for `control`, `collect`)."""
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Config:
+        names = [s.name for s in self.signals]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"signal names must be unique; repeated: {', '.join(dup)}")
+        if not any(s.kind == "state" for s in self.signals):
+            raise ValueError("at least one signal must be of kind 'state'")
+        if not any(s.kind == "control" for s in self.signals):
+            raise ValueError("at least one signal must be of kind 'control'")
+        columns = [c for s in self.signals for c in s.column_names]
+        dup = sorted({c for c in columns if columns.count(c) > 1})
+        if dup:
+            raise ValueError(f"two signals read the same column(s): {', '.join(dup)}")
+        by_name = {s.name: s for s in self.signals}
+        for section, terms in (("control", self.control.objective), ("online", self.online.objective)):
+            for i, t in enumerate(terms):
+                _check_term(section, i, t, by_name, self.model.mean_variance)
+        if self.online.init not in ("mean", "zeros") and not CLASS_NAME.match(self.online.init):
+            raise ValueError(f"online.init must be 'mean', 'zeros' or a class name, got {self.online.init!r}")
+        if self.env is not None:
+            for side, kind in (("observation", "state"), ("action", "control")):
+                for name, idx in getattr(self.env, side).items():
+                    if name not in by_name:
+                        raise ValueError(f"env.{side}: unknown signal {name!r}; signals are {', '.join(names)}")
+                    sig = by_name[name]
+                    if sig.kind != kind:
+                        raise ValueError(f"env.{side}.{name}: signal {name!r} is a {sig.kind} signal, not {kind}")
+                    if len(idx) != sig.dim:
+                        raise ValueError(f"env.{side}.{name}: {len(idx)} indices but signal has dim {sig.dim}")
+        return self
+
+    # -- views used everywhere -------------------------------------------------------------------------
+    def signal(self, name: str) -> Signal:
+        """The signal called `name`; a `ConfigError` naming the known ones otherwise."""
+        for s in self.signals:
+            if s.name == name:
+                return s
+        raise ConfigError(f"unknown signal {name!r}; signals are {', '.join(s.name for s in self.signals)}")
+
+    @property
+    def states(self) -> list[Signal]:
+        """State signals, in config order."""
+        return [s for s in self.signals if s.kind == "state"]
+
+    @property
+    def controls(self) -> list[Signal]:
+        """Control signals, in config order."""
+        return [s for s in self.signals if s.kind == "control"]
+
+    @property
+    def ordered(self) -> list[Signal]:
+        """Signals in the order of x = (s, u): states first, then controls."""
+        return self.states + self.controls
+
+    @property
+    def s_dim(self) -> int:
+        """Dimension of s."""
+        return sum(s.dim for s in self.states)
+
+    @property
+    def u_dim(self) -> int:
+        """Dimension of u."""
+        return sum(s.dim for s in self.controls)
+
+    def slices(self) -> dict[str, slice]:
+        """Signal name -> its slice of x = (s, u)."""
+        out, i = {}, 0
+        for s in self.ordered:
+            out[s.name] = slice(i, i + s.dim)
+            i += s.dim
+        return out
+
+    def to_yaml(self) -> str:
+        """The config as YAML (every field, defaults included)."""
+        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+
+
+def _check_term(section: str, i: int, t: ObjectiveTerm, by_name: dict[str, Signal], mean_variance: bool) -> None:
+    where = f"{section}.objective[{i}]"
+    if t.signal not in by_name:
+        raise ValueError(f"{where}: unknown signal {t.signal!r}; signals are {', '.join(by_name)}")
+    sig = by_name[t.signal]
+    if t.dims is not None and len(t.dims) != sig.dim:
+        raise ValueError(f"{where}: dims has {len(t.dims)} weights but signal {sig.name!r} has dim {sig.dim}")
+    if t.term == "variance":
+        if not mean_variance:
+            raise ValueError(f"{where}: a 'variance' term needs model.mean_variance: true")
+        if sig.kind != "state":
+            raise ValueError(f"{where}: a 'variance' term applies to a state signal, {sig.name!r} is a control")
+    if t.term != "target" and t.ref is not None:
+        raise ValueError(f"{where}: only 'target' terms take a ref")
+    if t.term != "target" and (t.above != 1.0 or t.below != 1.0):
+        raise ValueError(f"{where}: above/below weights apply to 'target' terms")
+    if t.ref is not None:
+        ref = t.ref
+        if isinstance(ref, list) and ref and isinstance(ref[0], list):
+            bad = [r for r in ref if len(r) != sig.dim]
+            if bad:
+                raise ValueError(f"{where}: every row of ref needs {sig.dim} values (signal {sig.name!r})")
+        elif isinstance(ref, list) and len(ref) != sig.dim:
+            raise ValueError(f"{where}: ref has {len(ref)} values but signal {sig.name!r} has dim {sig.dim}")
+
+
+# -- loading ---------------------------------------------------------------------------------------------
+def _fields(model: type[BaseModel]) -> list[str]:
+    return list(model.model_fields)
+
+
+def _describe_loc(loc: tuple[Any, ...], raw: Any) -> str:
+    """`signals.2.min` -> `signals[2] (tau).min`: name the signal, not only its position."""
+    parts: list[str] = []
+    node = raw
+    for key in loc:
+        if isinstance(key, int):
+            label = f"[{key}]"
+            if isinstance(node, list) and key < len(node):
+                item = node[key]
+                if isinstance(item, dict) and isinstance(item.get("name"), str):
+                    label += f" ({item['name']})"
+                node = item
+            else:
+                node = None
+            parts.append(label)
+        else:
+            if key in ("function-after", "function-before") or str(key).startswith(("list[", "dict[", "float")):
+                continue
+            parts.append(("." if parts else "") + str(key))
+            node = node.get(key) if isinstance(node, dict) else None
+    return "".join(parts)
+
+
+_SECTIONS = {
+    "": Config,
+    "model": ModelConfig,
+    "train": TrainConfig,
+    "online": OnlineConfig,
+    "control": ControlConfig,
+    "anomaly": AnomalyConfig,
+    "env": EnvConfig,
+    "signals": Signal,
+    "objective": ObjectiveTerm,
+}
+
+
+def _suggest(loc: tuple[Any, ...]) -> str:
+    key = str(loc[-1])
+    parent = next((str(k) for k in reversed(loc[:-1]) if isinstance(k, str)), "")
+    model = _SECTIONS.get(parent)
+    if model is None:
+        return ""
+    close = difflib.get_close_matches(key, _fields(model), n=1)
+    return f"; did you mean {close[0]!r}?" if close else f"; known keys: {', '.join(_fields(model))}"
+
+
+def format_validation_error(err: ValidationError, raw: Any, source: str) -> str:
+    """One line per problem: `<file>: <field>: <message>`."""
+    lines = []
+    for e in err.errors():
+        loc = tuple(e["loc"])
+        where = _describe_loc(loc, raw)
+        msg = e["msg"]
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, ") :]
+        if e["type"] == "extra_forbidden":
+            msg = f"unknown key {loc[-1]!r}{_suggest(loc)}"
+        elif e["type"] == "missing":
+            msg = "required field is missing"
+        elif "input" in e and e["type"] not in ("value_error", "assertion_error"):
+            msg = f"{msg} (got {e['input']!r})"
+        lines.append(f"{source}: {where}: {msg}" if loc else f"{source}: {msg}")
+    return "\n".join(lines)
+
+
+def config_from_dict(raw: Any, source: str = "<config>") -> Config:
+    """Validate a parsed config; `source` names it in errors."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: the config must be a mapping with a 'signals' list, got {type(raw).__name__}")
+    try:
+        return Config.model_validate(raw)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, raw, source)) from None
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a YAML config; every problem is reported with the file and the field."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(err, "problem", None) or str(err)
+        raise ConfigError(f"{path}:{where}: not valid YAML: {problem}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file; a config is YAML") from None
+    return config_from_dict(raw, str(path))
+
+
+def save_config(config: Config, path: str | Path) -> None:
+    """Write the config as YAML (atomically)."""
+    from dpmpb.fileio import atomic_write_text
+
+    atomic_write_text(Path(path), config.to_yaml())
