@@ -1,0 +1,265 @@
+"""Episodes on disk and in memory: the one place that reads and writes them, and the normaliser.
+
+Layout: `DATA/<class>/<episode>.{csv,parquet,npz}`, one row per control step, one column per signal dimension
+(`<signal>_<i>`, or the columns a signal lists). An episode is one recording under one fixed condition (its class).
+In memory an episode is `x` of shape `(T, S + U)`: the state signals then the control signals, in config order
+(`Config.ordered`), in the data's units.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dpmpb.config import CLASS_NAME, Config
+from dpmpb.errors import DataError
+from dpmpb.fileio import atomic_write
+
+EPISODE_SUFFIXES = (".csv", ".parquet", ".npz")
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One recording: `x` is `(T, S + U)` in the data's units, columns in `Config.ordered` order."""
+
+    name: str
+    """`<class>/<file stem>` for episodes read from a dataset folder."""
+    cls: str
+    """Class (condition) name."""
+    x: np.ndarray
+    path: Path | None = None
+
+    def __len__(self) -> int:
+        return int(self.x.shape[0])
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """Episodes of one or more classes, all read with the same config."""
+
+    episodes: list[Episode]
+
+    @property
+    def classes(self) -> list[str]:
+        """Class names in order of first appearance."""
+        return list(dict.fromkeys(e.cls for e in self.episodes))
+
+    @property
+    def steps(self) -> int:
+        """Total number of rows."""
+        return sum(len(e) for e in self.episodes)
+
+    def subset(self, indices: list[int]) -> Dataset:
+        """The episodes at `indices`, in that order."""
+        return Dataset([self.episodes[i] for i in indices])
+
+
+def min_length(config: Config) -> int:
+    """Shortest usable episode: one window of `n_burn + n_step + 1` rows."""
+    return config.train.n_burn + config.train.n_step + 1
+
+
+# -- reading ---------------------------------------------------------------------------------------------
+def _read_table(path: Path) -> dict[str, np.ndarray]:
+    """Column name -> 1-D array, as stored (numeric or not)."""
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".npz":
+            with np.load(path, allow_pickle=False) as z:
+                out: dict[str, np.ndarray] = {}
+                for key in z.files:
+                    arr = z[key]
+                    if arr.ndim == 2:  # one array per signal, (T, dim)
+                        for i in range(arr.shape[1]):
+                            out[f"{key}_{i}"] = arr[:, i]
+                    elif arr.ndim == 1:
+                        out[key] = arr
+                    else:
+                        raise DataError(f"{path}: array {key!r} has {arr.ndim} dimensions; expected (T,) or (T, dim)")
+                return out
+        import pyarrow as pa
+
+        if suffix == ".parquet":
+            import pyarrow.parquet as pq
+
+            table = pq.read_table(path)
+        else:
+            import pyarrow.csv as pacsv
+
+            table = pacsv.read_csv(path)
+    except DataError:
+        raise
+    except (OSError, ValueError) as err:
+        raise DataError(f"{path}: cannot read the {suffix[1:]} file: {err}") from None
+    except Exception as err:  # pyarrow raises its own ArrowInvalid & co.
+        if type(err).__module__.startswith("pyarrow"):
+            raise DataError(f"{path}: cannot read the {suffix[1:]} file: {err}") from None
+        raise
+    cols = {}
+    for name, column in zip(table.column_names, table.columns, strict=True):
+        if pa.types.is_integer(column.type) or pa.types.is_floating(column.type) or pa.types.is_boolean(column.type):
+            cols[name] = column.to_numpy(zero_copy_only=False).astype(np.float64)
+        else:
+            cols[name] = np.asarray(column.to_pylist(), dtype=object)
+    return cols
+
+
+def _numeric(path: Path, column: str, values: np.ndarray) -> np.ndarray:
+    if (values.dtype != object and np.issubdtype(values.dtype, np.number)) or values.dtype == bool:
+        arr = values.astype(np.float64)
+    else:
+        arr = np.empty(len(values))
+        for row, v in enumerate(values):
+            try:
+                arr[row] = float(v) if v is not None else math.nan
+            except (TypeError, ValueError):
+                raise DataError(
+                    f"{path}: column {column!r}, row {row + 1}: {v!r} is not a number; every signal column must be "
+                    "numeric"
+                ) from None
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        row = int(bad[0])
+        raise DataError(
+            f"{path}: column {column!r}, row {row + 1}: value {arr[row]} is not finite ({bad.size} such rows); "
+            "remove or interpolate missing samples before training"
+        )
+    return arr
+
+
+def load_episode(path: str | Path, config: Config, cls: str | None = None, min_rows: int | None = None) -> Episode:
+    """Read one episode file; the class defaults to the name of its folder.
+
+    Raises a `DataError` naming the file and column for a missing column, a non-numeric or non-finite value,
+    or an episode shorter than `min_rows` (default: one training window).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: episode file not found")
+    if path.suffix.lower() not in EPISODE_SUFFIXES:
+        raise DataError(f"{path}: unsupported episode format {path.suffix!r}; use .csv, .parquet or .npz")
+    table = _read_table(path)
+    columns = []
+    for sig in config.ordered:
+        for col in sig.column_names:
+            if col not in table:
+                import difflib
+
+                close = difflib.get_close_matches(col, list(table), n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else f"; the file has: {', '.join(list(table)[:12])}"
+                raise DataError(
+                    f"{path}: missing column {col!r} of signal {sig.name!r}{hint} (or set the signal's columns: "
+                    "in the config)"
+                )
+            columns.append(_numeric(path, col, table[col]))
+    lengths = {len(c) for c in columns}
+    if len(lengths) > 1:
+        raise DataError(f"{path}: columns have different lengths {sorted(lengths)}")
+    x = np.stack(columns, axis=1) if columns else np.zeros((0, 0))
+    need = min_length(config) if min_rows is None else min_rows
+    if len(x) < need:
+        raise DataError(
+            f"{path}: episode has {len(x)} rows but needs at least {need} (n_burn + n_step + 1 = "
+            f"{config.train.n_burn} + {config.train.n_step} + 1); record longer or shorten train.n_step/n_burn"
+        )
+    cls = cls or path.parent.name
+    return Episode(name=f"{cls}/{path.stem}", cls=cls, x=x, path=path)
+
+
+def load_dataset(root: str | Path, config: Config) -> Dataset:
+    """Read `root/<class>/<episode>.{csv,parquet,npz}`; classes and episodes sorted by name."""
+    root = Path(root)
+    if not root.exists():
+        raise DataError(f"{root}: dataset folder not found")
+    if root.is_file():
+        raise DataError(f"{root}: expected a dataset folder DATA/<class>/<episode>.csv, got a file")
+    episodes = []
+    class_dirs = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    if not class_dirs:
+        loose = [p.name for p in root.iterdir() if p.suffix.lower() in EPISODE_SUFFIXES]
+        hint = f" (found {len(loose)} episode files directly in it: put them in a class folder)" if loose else ""
+        raise DataError(f"{root}: no data: expected class folders DATA/<class>/<episode>.csv{hint}")
+    for d in class_dirs:
+        if not CLASS_NAME.match(d.name):
+            raise DataError(f"{d}: class folder name {d.name!r} must match {CLASS_NAME.pattern}")
+        files = sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in EPISODE_SUFFIXES)
+        if not files:
+            raise DataError(f"{d}: empty class folder: no .csv, .parquet or .npz episodes; remove it or add episodes")
+        episodes.extend(load_episode(f, config, cls=d.name) for f in files)
+    return Dataset(episodes)
+
+
+# -- writing ---------------------------------------------------------------------------------------------
+def episode_columns(config: Config) -> list[str]:
+    """Column names of `x`, in order."""
+    return [c for s in config.ordered for c in s.column_names]
+
+
+def write_table(path: str | Path, columns: dict[str, np.ndarray]) -> None:
+    """Write named 1-D columns as .csv, .parquet or .npz (by suffix), atomically."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in EPISODE_SUFFIXES:
+        raise DataError(f"{path}: unsupported episode format {path.suffix!r}; use .csv, .parquet or .npz")
+
+    def write(tmp: Path) -> None:
+        if suffix == ".npz":
+            with open(tmp, "wb") as f:
+                np.savez(f, **{k: np.asarray(v) for k, v in columns.items()})
+            return
+        import pyarrow as pa
+
+        table = pa.table({k: np.asarray(v) for k, v in columns.items()})
+        if suffix == ".parquet":
+            import pyarrow.parquet as pq
+
+            pq.write_table(table, tmp)
+        else:
+            import pyarrow.csv as pacsv
+
+            pacsv.write_csv(table, tmp)
+
+    atomic_write(path, write)
+
+
+def write_episode(path: str | Path, x: np.ndarray, config: Config, extra: dict[str, np.ndarray] | None = None) -> None:
+    """Write `x` `(T, S + U)` with the config's column names (plus `extra` columns), atomically."""
+    names = episode_columns(config)
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != len(names):
+        raise DataError(f"{path}: expected x of shape (T, {len(names)}), got {x.shape}")
+    columns = {n: x[:, i] for i, n in enumerate(names)}
+    columns.update(extra or {})
+    write_table(path, columns)
+
+
+# -- normalisation ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Normalizer:
+    """Per-dimension z-score, `z = (x - mean) / std`, with statistics of the training data."""
+
+    mean: np.ndarray
+    std: np.ndarray
+
+    @classmethod
+    def fit(cls, dataset: Dataset, config: Config) -> Normalizer:
+        """Mean and std over all rows; each std floored at `std_floor` x the largest std of its signal."""
+        x = np.concatenate([e.x for e in dataset.episodes])
+        mean, std = x.mean(0), x.std(0)
+        for sl in config.slices().values():
+            top = std[sl].max()
+            std[sl] = np.maximum(std[sl], max(top * config.train.std_floor, 1e-8))
+        return cls(mean.astype(np.float32), std.astype(np.float32))
+
+    def encode(self, x: np.ndarray) -> np.ndarray:
+        """Data units -> normalised units (last axis = the x dimensions or a prefix of them)."""
+        d = x.shape[-1]
+        return ((x - self.mean[:d]) / self.std[:d]).astype(np.float32)
+
+    def decode(self, z: np.ndarray) -> np.ndarray:
+        """Normalised units -> data units."""
+        d = z.shape[-1]
+        return z * self.std[:d] + self.mean[:d]

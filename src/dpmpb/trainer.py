@@ -1,0 +1,337 @@
+"""The Network Trainer and structure selection.
+
+`train(dataset, config)` does what the paper's section "Data Collection and Training of DPMPB" describes:
+
+1. hold out a validation split by episode (stratified by class);
+2. structure selection: train with `y = (s, u)`, compute the loss `L_n` of every signal, keep the signals with
+   `L_n < l_thre`; the model is CTM if a control signal is kept, else STM;
+3. retrain with the adopted output: Adam on the weights W and on the table of p_k (all start at 0) jointly;
+4. report the final loss, the validation loss against predicting "no change", and whether the p_k group by class.
+
+One epoch is one compiled `lax.scan` over its minibatches; the data stay on the device as a padded array and each
+minibatch gathers its windows inside the compiled step.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from dpmpb import network, pbspace
+from dpmpb.config import Config
+from dpmpb.data import Dataset, Normalizer
+from dpmpb.errors import DpmpbError
+from dpmpb.losses import batch_loss
+from dpmpb.model import Model, make_layout
+from dpmpb.network import Layout, Params
+from dpmpb.progress import Reporter
+
+MAX_EVAL_WINDOWS = 2048
+
+
+def split_validation(dataset: Dataset, fraction: float, seed: int) -> tuple[list[int], list[int]]:
+    """(training, validation) episode indices, stratified by class.
+
+    `round(fraction * n)` episodes of each class are held out; at least one of each class stays in training.
+    """
+    rng = np.random.default_rng(seed)
+    train_idx, val_idx = [], []
+    for cls in dataset.classes:
+        members = [i for i, e in enumerate(dataset.episodes) if e.cls == cls]
+        n_val = min(round(fraction * len(members)), len(members) - 1)
+        chosen = set(rng.choice(members, size=n_val, replace=False).tolist()) if n_val > 0 else set()
+        train_idx += [i for i in members if i not in chosen]
+        val_idx += sorted(chosen)
+    return sorted(train_idx), sorted(val_idx)
+
+
+def pack(dataset: Dataset, normalizer: Normalizer) -> tuple[np.ndarray, np.ndarray]:
+    """(normalised episodes padded to one length `(K, T_max, S + U)`, lengths `(K,)`)."""
+    lengths = np.asarray([len(e) for e in dataset.episodes])
+    x = np.zeros((len(lengths), lengths.max(), dataset.episodes[0].x.shape[1]), np.float32)
+    for k, e in enumerate(dataset.episodes):
+        x[k, : len(e)] = normalizer.encode(e.x)
+    return x, lengths
+
+
+def window_index(lengths: np.ndarray, width: int, stride: int = 1) -> np.ndarray:
+    """`(N, 2)` int32 rows (episode, start) of every window of `width` rows."""
+    rows = [(k, s) for k, n in enumerate(lengths) for s in range(0, int(n) - width + 1, stride)]
+    return np.asarray(rows, np.int32).reshape(-1, 2)
+
+
+def gather(x: jax.Array, index: jax.Array, width: int) -> jax.Array:
+    """Windows `(B, width, D)` of `x` `(K, T, D)` at rows (episode, start) of `index` `(B, 2)`."""
+    return jax.vmap(lambda k, s: jax.lax.dynamic_slice_in_dim(x[k], s, width, axis=0))(index[:, 0], index[:, 1])
+
+
+@dataclass
+class FitResult:
+    """Weights and PB table after `fit`, with the loss history."""
+
+    params: Params
+    pb: np.ndarray
+    history: list[dict[str, float]]
+    mse_dims: np.ndarray
+    """Per-output-dimension MSE over the training windows at the end (normalised units)."""
+
+    @property
+    def final_loss(self) -> float:
+        """Training loss of the last epoch."""
+        return self.history[-1]["loss"]
+
+
+@dataclass(frozen=True)
+class _Hyper:
+    """The static part of a training run: what the compiled epoch depends on besides array shapes."""
+
+    layout: Layout
+    n_burn: int
+    width: int
+    burn_loss: bool
+    dropout: float
+    pb_l2: float
+    lr: float
+    pb_lr: float
+    weight_decay: float
+    grad_clip: float | None
+
+    @classmethod
+    def of(cls, config: Config, layout: Layout) -> _Hyper:
+        t = config.train
+        return cls(
+            layout,
+            t.n_burn,
+            t.n_burn + t.n_step + 1,
+            t.burn_loss,
+            t.dropout,
+            t.pb_l2,
+            t.lr,
+            t.pb_lr or t.lr,
+            t.weight_decay,
+            t.grad_clip,
+        )
+
+    def optimizer(self) -> optax.GradientTransformation:
+        """Adam (AdamW with weight decay) on W, Adam with its own learning rate on the p_k table."""
+        w_opt = optax.adamw(self.lr, weight_decay=self.weight_decay) if self.weight_decay else optax.adam(self.lr)
+        opt = optax.multi_transform({"w": w_opt, "pb": optax.adam(self.pb_lr)}, {"params": "w", "pb": "pb"})
+        return optax.chain(optax.clip_by_global_norm(self.grad_clip), opt) if self.grad_clip else opt
+
+
+def _loss(hp: _Hyper, state, x, index, rows, key):
+    windows = gather(x, index[rows], hp.width)
+    pbs = state["pb"][index[rows, 0]]
+    loss, mse = batch_loss(state["params"], hp.layout, windows, pbs, hp.n_burn, hp.burn_loss, key, hp.dropout)
+    penalty = hp.pb_l2 * jnp.mean(jnp.sum(state["pb"] ** 2, -1)) if hp.pb_l2 else 0.0
+    return loss + penalty, (loss, mse)
+
+
+@functools.partial(jax.jit, static_argnames="hp")
+def _run_epoch(hp: _Hyper, state, opt_state, x, index, perm, key):
+    """One epoch: a scan of Adam steps over the minibatches `perm` `(steps, batch)` of window rows."""
+    opt = hp.optimizer()
+    grad_fn = jax.value_and_grad(functools.partial(_loss, hp), has_aux=True)
+
+    def one(carry, inp):
+        state, opt_state = carry
+        rows, k = inp
+        (_, (loss, _)), grads = grad_fn(state, x, index, rows, k if hp.dropout else None)
+        updates, opt_state = opt.update(grads, opt_state, state)
+        return (optax.apply_updates(state, updates), opt_state), loss
+
+    keys = jax.random.split(key, perm.shape[0])
+    (state, opt_state), losses = jax.lax.scan(one, (state, opt_state), (perm, keys))
+    return state, opt_state, losses.mean()
+
+
+@functools.partial(jax.jit, static_argnames="hp")
+def _evaluate(hp: _Hyper, state, x, index, rows):
+    """Per-output-dimension MSE over the windows at `rows`, without dropout."""
+    return _loss(hp, state, x, index, rows, None)[1][1]
+
+
+@functools.partial(jax.jit, static_argnames="hp")
+def _val_loss(hp: _Hyper, state, windows, weights):
+    pbs = weights @ state["pb"]
+    return batch_loss(state["params"], hp.layout, windows, pbs, hp.n_burn, hp.burn_loss)[0]
+
+
+def fit(
+    x: np.ndarray,
+    lengths: np.ndarray,
+    config: Config,
+    layout: Layout,
+    epochs: int,
+    reporter: Reporter,
+    label: str,
+    val: tuple[np.ndarray, np.ndarray] | None = None,
+) -> FitResult:
+    """Train W and the p_k of the packed episodes `x` `(K, T, D)`.
+
+    `val`: (validation windows `(V, W, D)`, weights `(V, K)` over the training p_k that give each window's PB, its
+    class centroid), scored after every epoch.
+    """
+    cfg = config.train
+    hp = _Hyper.of(config, layout)
+    index = window_index(lengths, hp.width, cfg.stride)
+    n_windows = len(index)
+    steps = max(1, math.ceil(n_windows / cfg.batch))
+    rng = np.random.default_rng(cfg.seed)
+    key = jax.random.PRNGKey(cfg.seed)
+    key, init_key = jax.random.split(key)
+    state = {"params": network.init_params(init_key, layout), "pb": jnp.zeros((len(lengths), layout.pb_dim))}
+    opt_state = hp.optimizer().init(state)
+    x_dev, index_dev = jnp.asarray(x), jnp.asarray(index)
+    eval_rows = jnp.asarray(np.sort(rng.permutation(n_windows)[:MAX_EVAL_WINDOWS]))
+    val_dev = None if val is None else tuple(jnp.asarray(a) for a in val)
+    history = []
+    with reporter.epochs(label, epochs) as advance:
+        for epoch in range(epochs):
+            perm = rng.permutation(max(n_windows, steps * cfg.batch)) % n_windows
+            perm = perm[: steps * cfg.batch].reshape(steps, cfg.batch)
+            key, k = jax.random.split(key)
+            state, opt_state, loss = _run_epoch(hp, state, opt_state, x_dev, index_dev, jnp.asarray(perm), k)
+            row = {"epoch": epoch + 1, "loss": float(loss)}
+            if val_dev is not None:
+                row["val_loss"] = float(_val_loss(hp, state, *val_dev))
+            if not np.isfinite(row["loss"]):
+                raise DpmpbError(
+                    f"{label}: the training loss became {row['loss']} at epoch {epoch + 1}; lower train.lr or check "
+                    "the data for extreme values"
+                )
+            history.append(row)
+            advance(row)
+    mse = _evaluate(hp, state, x_dev, index_dev, eval_rows)
+    return FitResult(state["params"], np.asarray(state["pb"]), history, np.asarray(mse))
+
+
+def signal_losses(config: Config, layout: Layout, mse_dims: np.ndarray) -> dict[str, float]:
+    """Per-signal loss L_n: mean of the per-dimension MSE over each output signal's dimensions."""
+    sl = config.slices()
+    pos = {j: i for i, j in enumerate(layout.out_idx)}
+    out = {}
+    for s in config.ordered:
+        dims = [pos[j] for j in range(sl[s.name].start, sl[s.name].stop) if j in pos]
+        if dims:
+            out[s.name] = float(np.mean(mse_dims[dims]))
+    return out
+
+
+def _no_change_loss(windows: np.ndarray, layout: Layout, n_burn: int) -> float:
+    """MSE of predicting that every output stays at its last observed value, over the expansion steps."""
+    idx = np.asarray(layout.out_idx)
+    last = windows[:, n_burn, idx]
+    return float(np.mean((windows[:, n_burn + 1 :, idx] - last[:, None]) ** 2))
+
+
+def _validation(
+    dataset: Dataset, train_ds: Dataset, normalizer: Normalizer, config: Config, seed: int
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Validation windows and, per window, weights over the training p_k that form its class centroid."""
+    if not dataset.episodes:
+        return None
+    cfg = config.train
+    width = cfg.n_burn + cfg.n_step + 1
+    x, lengths = pack(dataset, normalizer)
+    index = window_index(lengths, width, cfg.stride)
+    rng = np.random.default_rng(seed + 1)
+    index = index[np.sort(rng.permutation(len(index))[:MAX_EVAL_WINDOWS])]
+    windows = np.stack([x[k, s : s + width] for k, s in index])
+    train_cls = np.asarray([e.cls for e in train_ds.episodes])
+    weights = np.zeros((len(index), len(train_cls)), np.float32)
+    for row, (k, _) in enumerate(index):
+        members = train_cls == dataset.episodes[k].cls
+        weights[row, members] = 1.0 / members.sum()
+    return windows, weights
+
+
+def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) -> Model:
+    """Structure selection (unless `train.structure` fixes it), then the final training; returns the model."""
+    reporter = reporter or Reporter.quiet()
+    cfg = config.train
+    if not dataset.episodes:
+        raise DpmpbError("no episodes to train on")
+    train_idx, val_idx = split_validation(dataset, cfg.val_fraction, cfg.seed)
+    train_ds, val_ds = dataset.subset(train_idx), dataset.subset(val_idx)
+    normalizer = Normalizer.fit(train_ds, config)
+    x, lengths = pack(train_ds, normalizer)
+    val = _validation(val_ds, train_ds, normalizer, config, cfg.seed)
+    reporter.info(
+        f"{len(train_ds.episodes)} training episodes ({train_ds.steps} steps), {len(val_ds.episodes)} validation, "
+        f"classes: {', '.join(dataset.classes)}"
+    )
+
+    states, controls = [s.name for s in config.states], [s.name for s in config.controls]
+    if cfg.structure == "auto":
+        full = make_layout(config, states + controls)
+        sel = fit(x, lengths, config, full, cfg.select_epochs or cfg.epochs, reporter, "structure selection", val)
+        losses = signal_losses(config, full, sel.mse_dims)
+        kept = [n for n in states + controls if losses[n] < cfg.l_thre]
+        if not any(n in states for n in kept):
+            raise DpmpbError(
+                f"structure selection kept no state signal (L_n: {_fmt(losses)}, l_thre {cfg.l_thre}); the data may "
+                "be too noisy or too short, or train.l_thre too low"
+            )
+        structure = "CTM" if any(n in controls for n in kept) else "STM"
+    else:
+        kept = states + (controls if cfg.structure == "CTM" else [])
+        structure, losses = cfg.structure, {}
+    dropped = [n for n in states if n not in kept]
+    reporter.structure(losses, kept, structure, cfg.l_thre)
+    for n in dropped:
+        reporter.warn(f"state signal {n!r} is not predicted (L_n >= l_thre): it stays an input, cannot be a target")
+
+    layout = make_layout(config, kept)
+    result = fit(x, lengths, config, layout, cfg.epochs, reporter, f"training ({structure})", val)
+    if not losses:
+        losses = signal_losses(config, layout, result.mse_dims)
+    labels = [e.cls for e in train_ds.episodes]
+    cons = pbspace.consistency(result.pb, labels)
+    report: dict[str, Any] = {
+        "final_loss": result.final_loss,
+        "pb_consistency": cons.as_dict(),
+        "validation_episodes": [e.name for e in val_ds.episodes],
+        "dropped_states": dropped,
+        "history": result.history,
+    }
+    if val is not None:
+        report["val_loss"] = result.history[-1]["val_loss"]
+        report["no_change_loss"] = _no_change_loss(val[0], layout, cfg.n_burn)
+    model = Model(
+        config=config,
+        params=result.params,
+        normalizer=normalizer,
+        pb=result.pb,
+        episodes=[e.name for e in train_ds.episodes],
+        episode_classes=labels,
+        p=result.pb.mean(0),
+        structure=structure,
+        outputs=[s.name for s in config.ordered if s.name in kept],
+        losses=losses,
+        report=report,
+    )
+    reporter.summary(model)
+    if cons.low:
+        reporter.warn(
+            "the p_k do not group well by class (leave-one-out accuracy "
+            f"{_num(cons.loo_accuracy)}, silhouette {_num(cons.silhouette)}): PB may be coding episodes, not "
+            "conditions. Try train.pb_l2 (e.g. 0.01), a larger train.pb_lr, train.weight_decay, train.dropout, "
+            "a shorter train.n_step, a smaller network, or more episodes per condition (docs/pb.md)."
+        )
+    return model
+
+
+def _fmt(losses: dict[str, float]) -> str:
+    return ", ".join(f"{k}={v:.3f}" for k, v in losses.items())
+
+
+def _num(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.2f}"
