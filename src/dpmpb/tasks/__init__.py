@@ -1,0 +1,50 @@
+"""Simulated robots of the paper's experiments, each a Gymnasium `Env` with named conditions.
+
+    env = dpmpb.tasks.make("hand", condition="hammer")
+    config = dpmpb.tasks.task_config("hand")      # signals, model, train, control objective, env mapping
+
+Every task module provides `CONDITIONS` (trained conditions), `UNSEEN` (conditions held back for
+generalisation tests), `DEFAULT_CONDITION` and `make(condition=..., **kwargs) -> gymnasium.Env`.
+Its observation vector is laid out as its config's `env.observation` says, its action vector as
+`env.action` says, in the units and ranges of the config's signals.
+"""
+
+from __future__ import annotations
+
+import importlib
+from importlib import resources
+from types import ModuleType
+from typing import Any
+
+from dpmpb.config import Config, config_from_dict
+from dpmpb.errors import ConfigError
+
+TASKS = ("hand", "wheeled", "balance")
+
+
+def task_module(task: str) -> ModuleType:
+    """The module `dpmpb.tasks.<task>`; a `ConfigError` naming the known tasks otherwise."""
+    if task not in TASKS:
+        raise ConfigError(f"unknown task {task!r}; tasks are {', '.join(TASKS)}")
+    return importlib.import_module(f"dpmpb.tasks.{task}")
+
+
+def conditions(task: str, unseen: bool = False) -> tuple[str, ...]:
+    """The task's trained conditions (or, with `unseen`, those held back)."""
+    mod = task_module(task)
+    return tuple(mod.UNSEEN if unseen else mod.CONDITIONS)
+
+
+def make(task: str, condition: str | None = None, **kwargs: Any):
+    """A new environment of `task` in `condition` (default: the task's default condition)."""
+    mod = task_module(task)
+    return mod.make(condition or mod.DEFAULT_CONDITION, **kwargs)
+
+
+def task_config(task: str) -> Config:
+    """The ready config shipped with `task` (`dpmpb/tasks/configs/<task>.yaml`)."""
+    import yaml
+
+    task_module(task)
+    text = resources.files("dpmpb.tasks").joinpath("configs", f"{task}.yaml").read_text()
+    return config_from_dict(yaml.safe_load(text), f"dpmpb/tasks/configs/{task}.yaml")
