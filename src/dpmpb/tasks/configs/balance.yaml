@@ -1,0 +1,46 @@
+# Balance control of a musculoskeletal humanoid considering changes in its body state (the paper's Musashi
+# experiment, simulated by dpmpb.tasks.balance). s = {z, f, l}, u = l_ref; 5 Hz. Conditions: spine pitch x ankle
+# offset (9, hard soles); unseen: sp+2.5_ao0, sp0_ao0_soft.
+signals:
+  - {name: z, kind: state, dim: 2}          # ZMP (x forward, y left), m, relative to the midpoint between the feet
+  - {name: f, kind: state, dim: 8}          # ankle muscle tensions, N
+  - {name: l, kind: state, dim: 8}          # ankle muscle lengths, m
+  - {name: l_ref, kind: control, dim: 8, min: 0.2895, max: 0.2925}   # target lengths, m (L_STAND +- 1.5 mm)
+
+model:
+  pb_dim: 2                                  # the paper's
+  units: [32, 24, 16, 16, 16, 16, 24, 32]    # small, for CPU training (tentative)
+  mean_variance: false
+
+train:                                       # tentative: the runner tunes these
+  n_step: 10
+  n_burn: 5
+  batch: 64
+  epochs: 300
+  lr: 0.001
+  pb_lr: 0.01
+  l_thre: 0.2                                # the paper's: l_ref leaves the output, giving an STM
+  seed: 0
+
+online:
+  n_thre: 30
+  n_max: 300                                 # the paper adapted on about 280 steps
+
+control:
+  horizon: 10                                # 2 s: more than one sway period (about 1.1 s)
+  n_batch: 5
+  n_epoch: 5
+  gamma_max: 0.3
+  normalize_grad: false
+  # The paper's eq. (balance-loss): ||z - z_ref|| + w1 ||f[3:T] - f[2:T-1]|| + w2 ||l[3:T] - l[2:T-1]|| + w3 ||u||.
+  objective:
+    - {term: target, signal: z, weight: 1.0}             # z_ref from the caller: the standing ZMP (info["z_stand"])
+    - {term: smooth, signal: f, weight: 0.02, start: 1}  # from the 2nd predicted step, as f[3:T] - f[2:T-1]
+    - {term: smooth, signal: l, weight: 0.02, start: 1}
+    - {term: target, signal: l_ref, weight: 0.02, ref: 0.291}   # ||u||: deviation from the standing targets
+
+env:
+  observation: {z: [0, 1], f: [2, 3, 4, 5, 6, 7, 8, 9], l: [10, 11, 12, 13, 14, 15, 16, 17]}
+  action: {l_ref: [0, 1, 2, 3, 4, 5, 6, 7]}
+  entry: "dpmpb.tasks.balance:make"
+  period: 0.2
