@@ -19,7 +19,7 @@ TRAIN_OVERRIDES = {"epochs": 40, "seed": 0}
 @pytest.fixture(scope="session")
 def syn_root(tmp_path_factory):
     """DATA/<mass>/<episode>.csv for the four synthetic masses, random inputs."""
-    return synthetic.make_dataset(tmp_path_factory.mktemp("syn") / "data", episodes=4, steps=200, seed=0)
+    return synthetic.make_dataset(tmp_path_factory.mktemp("syn") / "data", episodes=6, steps=300, seed=0)
 
 
 @pytest.fixture(scope="session")

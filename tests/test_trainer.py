@@ -9,7 +9,7 @@ from dpmpb.trainer import split_validation, train
 
 def test_training_beats_no_change_on_held_out_episodes(syn_model):
     r = syn_model.report
-    assert len(r["validation_episodes"]) == 4  # one of each class
+    assert len(r["validation_episodes"]) == 4  # round(0.2 * 6) = 1 of each class
     assert r["val_loss"] < 0.2 * r["no_change_loss"], r
     assert r["final_loss"] < r["history"][0]["loss"] / 5
 
@@ -56,7 +56,8 @@ def test_validation_split_is_stratified_and_keeps_every_class(syn_dataset):
     classes = [e.cls for e in syn_dataset.episodes]
     assert sorted(tr + va) == list(range(len(classes)))
     assert {classes[i] for i in tr} == set(classes)
-    assert sorted(classes[i] for i in va) == sorted(sorted(set(classes)) * 2)
+    for cls in set(classes):
+        assert sum(classes[i] == cls for i in va) == round(0.5 * classes.count(cls))
     assert split_validation(syn_dataset, 0.5, seed=1) == (tr, va)
 
 
@@ -67,7 +68,7 @@ def test_training_is_seeded(syn_dataset):
     assert a.report["final_loss"] == b.report["final_loss"]
 
 
-@pytest.mark.parametrize("option", [{"pb_l2": 0.1}, {"weight_decay": 0.01}, {"dropout": 0.2}, {"pb_lr": 0.03}])
+@pytest.mark.parametrize("option", [{"pb_l2": 0.1}, {"weight_decay": 0.01}, {"dropout": 0.2}, {"pb_lr": 0.003}])
 def test_remedy_options_change_training(syn_dataset, option):
     base = train(syn_dataset, synthetic.config(train={"epochs": 3, "structure": "STM"}))
     other = train(syn_dataset, synthetic.config(train={"epochs": 3, "structure": "STM", **option}))

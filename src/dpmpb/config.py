@@ -134,7 +134,8 @@ class TrainConfig(_Section):
     lr: PositiveFloat = 1e-3
     """Adam learning rate of the weights W."""
     pb_lr: PositiveFloat | None = None
-    """Adam learning rate of the p_k table (default: `lr`). A larger one helps PB code the condition."""
+    """Adam learning rate of the p_k table (default: 10 x `lr`; set it to `lr` for the paper's single rate). A faster
+    PB makes it code the condition rather than the episode (docs/pb.md)."""
     pb_l2: NonNegativeFloat = 0.0
     """Penalty `pb_l2 * mean_k |p_k|^2` added to the loss; keeps PB small so that it cannot memorise episodes."""
     weight_decay: NonNegativeFloat = 0.0
@@ -247,6 +248,9 @@ class AnomalyConfig(_Section):
 
     per_signal: bool = True
     """Also score every state signal on its own."""
+    per_class: bool = False
+    """Calibrate each class on its own too, and score a stream with the calibration of its PB's nearest class
+    (normal errors differ between conditions); false: the paper's single pooled calibration."""
     sigma: PositiveFloat = 3.0
     """Threshold = mean + sigma * std of d on the calibration data."""
     ridge: NonNegativeFloat = 1e-6

@@ -3,8 +3,10 @@
 `train(dataset, config)` does what the paper's section "Data Collection and Training of DPMPB" describes:
 
 1. hold out a validation split by episode (stratified by class);
-2. structure selection: train with `y = (s, u)`, compute the loss `L_n` of every signal, keep the signals with
-   `L_n < l_thre`; the model is CTM if a control signal is kept, else STM;
+2. structure selection: train with `y = (s, u)`, compute the loss `L_n` of every signal on the validation episodes
+   (on the training episodes only when there is no validation split: there, an LSTM with a PB per episode can
+   memorise even random inputs), keep the signals with `L_n < l_thre`; the model is CTM if a control signal is
+   kept, else STM;
 3. retrain with the adopted output: Adam on the weights W and on the table of p_k (all start at 0) jointly;
 4. report the final loss, the validation loss against predicting "no change", and whether the p_k group by class.
 
@@ -34,6 +36,8 @@ from dpmpb.network import Layout, Params
 from dpmpb.progress import Reporter
 
 MAX_EVAL_WINDOWS = 2048
+PB_LR_FACTOR = 10.0
+"""Default PB learning rate relative to the weights' (measured in benchmarks/pb_selforg.py, docs/pb.md)."""
 
 
 def split_validation(dataset: Dataset, fraction: float, seed: int) -> tuple[list[int], list[int]]:
@@ -80,7 +84,8 @@ class FitResult:
     pb: np.ndarray
     history: list[dict[str, float]]
     mse_dims: np.ndarray
-    """Per-output-dimension MSE over the training windows at the end (normalised units)."""
+    """Per-output-dimension MSE at the end (normalised units): over the validation windows (each with its class's
+    centroid PB) when there are any, else over the training windows."""
 
     @property
     def final_loss(self) -> float:
@@ -114,7 +119,7 @@ class _Hyper:
             t.dropout,
             t.pb_l2,
             t.lr,
-            t.pb_lr or t.lr,
+            t.pb_lr or PB_LR_FACTOR * t.lr,
             t.weight_decay,
             t.grad_clip,
         )
@@ -160,8 +165,9 @@ def _evaluate(hp: _Hyper, state, x, index, rows):
 
 @functools.partial(jax.jit, static_argnames="hp")
 def _val_loss(hp: _Hyper, state, windows, weights):
+    """(loss, per-dimension MSE) of the validation windows, each with its class's centroid PB."""
     pbs = weights @ state["pb"]
-    return batch_loss(state["params"], hp.layout, windows, pbs, hp.n_burn, hp.burn_loss)[0]
+    return batch_loss(state["params"], hp.layout, windows, pbs, hp.n_burn, hp.burn_loss)
 
 
 def fit(
@@ -201,7 +207,7 @@ def fit(
             state, opt_state, loss = _run_epoch(hp, state, opt_state, x_dev, index_dev, jnp.asarray(perm), k)
             row = {"epoch": epoch + 1, "loss": float(loss)}
             if val_dev is not None:
-                row["val_loss"] = float(_val_loss(hp, state, *val_dev))
+                row["val_loss"] = float(_val_loss(hp, state, *val_dev)[0])
             if not np.isfinite(row["loss"]):
                 raise DpmpbError(
                     f"{label}: the training loss became {row['loss']} at epoch {epoch + 1}; lower train.lr or check "
@@ -209,7 +215,8 @@ def fit(
                 )
             history.append(row)
             advance(row)
-    mse = _evaluate(hp, state, x_dev, index_dev, eval_rows)
+    # L_n on held-out episodes: on training windows an LSTM with a PB per episode can memorise even random inputs.
+    mse = _evaluate(hp, state, x_dev, index_dev, eval_rows) if val_dev is None else _val_loss(hp, state, *val_dev)[1]
     return FitResult(state["params"], np.asarray(state["pb"]), history, np.asarray(mse))
 
 
@@ -274,6 +281,9 @@ def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) ->
         full = make_layout(config, states + controls)
         sel = fit(x, lengths, config, full, cfg.select_epochs or cfg.epochs, reporter, "structure selection", val)
         losses = signal_losses(config, full, sel.mse_dims)
+        if val is None:
+            reporter.warn("no validation episodes: L_n is measured on the training episodes, which can hide that a "
+                          "control input is unpredictable; keep train.val_fraction > 0 and 2+ episodes per class")
         kept = [n for n in states + controls if losses[n] < cfg.l_thre]
         if not any(n in states for n in kept):
             raise DpmpbError(
@@ -318,6 +328,11 @@ def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) ->
         losses=losses,
         report=report,
     )
+    from dpmpb.anomaly import AnomalyDetector
+
+    detector, source = AnomalyDetector.calibrate_default(model, dataset)
+    detector.store()
+    report["anomaly_calibration"] = source
     reporter.summary(model)
     if cons.low:
         reporter.warn(
