@@ -11,11 +11,14 @@ state (a limit-cycle controller, so the data call for a CTM). Used by the tests,
 from __future__ import annotations
 
 from pathlib import Path
+from typing import ClassVar
 
+import gymnasium
 import numpy as np
 
 from dpmpb.config import Config, config_from_dict
 from dpmpb.data import write_episode
+from dpmpb.errors import ConfigError
 
 DT = 0.1
 K, K3, C = 1.0, 0.5, 0.3
@@ -23,27 +26,47 @@ MASSES = {"m0.5": 0.5, "m1": 1.0, "m2": 2.0, "m4": 4.0}
 """The trained conditions: class name -> mass."""
 UNSEEN = {"m1.4": 1.4}
 """An intermediate mass (between m1 and m2 on a log scale) for generalisation tests."""
+SETTLE = 300
+"""Unrecorded steps before an episode starts (so that it does not begin with an artificial transient)."""
+NOISE = 0.01
+"""Std of the measurement noise on q and dq (a real sensor is never exact; anomaly thresholds rest on it)."""
 
 
 def feedback_policy(q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-    """A deterministic state feedback that sustains an oscillation (Van der Pol-like), clipped to [-1, 1]."""
-    return np.clip(1.5 * (1.0 - q**2) * dq - 0.2 * q, -1.0, 1.0)
+    """A deterministic, smooth state feedback that sustains an oscillation (Van der Pol-like), inside [-0.8, 0.8]."""
+    return 0.8 * np.tanh(1.0 * (1.0 - 4.0 * q**2) * dq - 0.3 * q)
 
 
-def rollout(mass: float, steps: int, rng: np.random.Generator, policy: str = "random") -> np.ndarray:
-    """One episode `(steps, 6)`: columns q_0, q_1, dq_0, dq_1, tau_0, tau_1; `tau[t]` acts between t and t + 1."""
-    q = rng.uniform(-0.5, 0.5, 2)
-    dq = rng.uniform(-0.5, 0.5, 2)
-    rows = []
+def plant_step(q: np.ndarray, dq: np.ndarray, tau: np.ndarray, mass: float) -> tuple[np.ndarray, np.ndarray]:
+    """Advance the plant by one period `DT` under the force `tau` (clipped to [-1, 1])."""
+    tau = np.clip(tau, -1.0, 1.0)
     substeps = 10
     h = DT / substeps
+    for _ in range(substeps):  # semi-implicit Euler: stable for these stiffnesses
+        acc = (tau - K * q - K3 * q**3 - C * dq) / mass
+        dq = dq + h * acc
+        q = q + h * dq
+    return q, dq
+
+
+def rollout(
+    mass: float, steps: int, rng: np.random.Generator, policy: str = "random", noise: float = NOISE
+) -> np.ndarray:
+    """One episode `(steps, 6)`: columns q_0, q_1, dq_0, dq_1, tau_0, tau_1; `tau[t]` acts between t and t + 1.
+
+    The sensed q and dq carry Gaussian measurement noise of std `noise` (the controller sees the noisy values).
+    The recording starts after `SETTLE` unrecorded steps of the same inputs, in the plant's usual operating range.
+    """
+    q = rng.uniform(-0.5, 0.5, 2)
+    dq = rng.uniform(-0.5, 0.5, 2)
+    for _ in range(SETTLE):
+        q, dq = plant_step(q, dq, rng.uniform(-1.0, 1.0, 2) if policy == "random" else feedback_policy(q, dq), mass)
+    rows = []
     for _ in range(steps):
-        tau = rng.uniform(-1.0, 1.0, 2) if policy == "random" else feedback_policy(q, dq)
-        rows.append(np.concatenate([q, dq, tau]))
-        for _ in range(substeps):  # semi-implicit Euler: stable for these stiffnesses
-            acc = (tau - K * q - K3 * q**3 - C * dq) / mass
-            dq = dq + h * acc
-            q = q + h * dq
+        s = np.concatenate([q, dq]) + noise * rng.normal(size=4)
+        tau = rng.uniform(-1.0, 1.0, 2) if policy == "random" else feedback_policy(s[:2], s[2:])
+        rows.append(np.concatenate([s, tau]))
+        q, dq = plant_step(q, dq, tau, mass)
     return np.asarray(rows)
 
 
@@ -55,6 +78,7 @@ def make_dataset(
     policy: str = "random",
     seed: int = 0,
     suffix: str = ".csv",
+    noise: float = NOISE,
 ) -> Path:
     """Write `root/<class>/ep<i>.csv` for every mass; returns `root`."""
     root = Path(root)
@@ -62,8 +86,57 @@ def make_dataset(
     rng = np.random.default_rng(seed)
     for name, mass in (masses or MASSES).items():
         for i in range(episodes):
-            write_episode(root / name / f"ep{i:02d}{suffix}", rollout(mass, steps, rng, policy), cfg)
+            write_episode(root / name / f"ep{i:02d}{suffix}", rollout(mass, steps, rng, policy, noise), cfg)
     return root
+
+
+class PointMassEnv(gymnasium.Env):
+    """The synthetic robot as a Gymnasium environment: observation (q, dq) with sensor noise, action tau."""
+
+    metadata: ClassVar[dict] = {"render_modes": []}
+
+    def __init__(self, condition: str = "m1", noise: float = NOISE):
+        masses = {**MASSES, **UNSEEN}
+        if condition not in masses:
+            try:
+                masses[condition] = float(condition.removeprefix("m"))
+            except ValueError:
+                raise ConfigError(
+                    f"unknown condition {condition!r}; conditions are {', '.join(masses)} (or m<mass>)"
+                ) from None
+        self.condition, self.mass, self.noise, self.dt = condition, masses[condition], noise, DT
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (4,), np.float64)
+        self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float64)
+        self.time = 0.0
+
+    def _obs(self) -> np.ndarray:
+        return np.concatenate([self.q, self.dq]) + self.noise * self.np_random.normal(size=4)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start at a settled random state (`options={"q": [..], "dq": [..]}` sets it instead)."""
+        super().reset(seed=seed)
+        options = options or {}
+        self.q = self.np_random.uniform(-0.5, 0.5, 2)
+        self.dq = self.np_random.uniform(-0.5, 0.5, 2)
+        if "q" in options or "dq" in options:
+            self.q = np.asarray(options.get("q", self.q), float)
+            self.dq = np.asarray(options.get("dq", self.dq), float)
+        else:
+            for _ in range(SETTLE):
+                self.q, self.dq = plant_step(self.q, self.dq, self.np_random.uniform(-1, 1, 2), self.mass)
+        self.time = 0.0
+        return self._obs(), {"condition": self.condition, "time": 0.0}
+
+    def step(self, action):
+        """Apply the force for one period."""
+        self.q, self.dq = plant_step(self.q, self.dq, np.asarray(action, float), self.mass)
+        self.time += DT
+        return self._obs(), 0.0, False, False, {"condition": self.condition, "time": self.time}
+
+
+def make(condition: str = "m1", **kwargs) -> PointMassEnv:
+    """A new `PointMassEnv` in `condition` (a class name of `MASSES`, `UNSEEN`, or `m<mass>`)."""
+    return PointMassEnv(condition, **kwargs)
 
 
 CONFIG = {
@@ -74,6 +147,7 @@ CONFIG = {
     ],
     "model": {"pb_dim": 2, "units": [32, 32, 32, 32, 32, 32, 32, 32], "mean_variance": False},
     "train": {"n_step": 10, "n_burn": 5, "batch": 64, "epochs": 60, "lr": 0.003, "l_thre": 0.3, "seed": 0},
+    "env": {"observation": {"q": [0, 1], "dq": [2, 3]}, "action": {"tau": [0, 1]}, "entry": "dpmpb.synthetic:make"},
     "control": {
         "horizon": 8,
         "objective": [
