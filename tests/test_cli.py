@@ -75,6 +75,73 @@ def test_plot_pb(trained, workdir):
     assert (workdir / "map.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_adapt_writes_a_trajectory_and_saves_the_pb(trained, workdir):
+    import shutil
+
+    shutil.copy(workdir / "model.safetensors", workdir / "adapted.safetensors")
+    out = last_json(
+        run("adapt", "adapted.safetensors", "data/m4/ep01.csv", "-o", "traj.csv", "--save", "--json", cwd=workdir)
+    )
+    assert out["steps"] == 120 and len(out["trajectory_classes"]) == 120 and len(out["pb"]) == 2
+    lines = (workdir / "traj.csv").read_text().splitlines()
+    assert lines[0].split(",")[:3] == ['"step"', '"pb_0"', '"pb_1"'] and len(lines) == 121
+    saved = last_json(run("inspect", "adapted.safetensors", "--json", cwd=workdir))
+    assert saved["current_pb"] == pytest.approx(out["pb"], abs=1e-5)
+    run("plot-pb", "adapted.safetensors", "--traj", "traj.csv", "-o", "traj.png", cwd=workdir)
+    assert (workdir / "traj.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_recognize_json(trained, workdir):
+    out = last_json(run("recognize", "model.safetensors", "data/m0.5/ep02.csv", "--json", cwd=workdir))
+    assert set(out) == {"class", "distance", "pb", "steps", "trajectory_classes"}
+    assert out["class"] in trained["classes"] and out["trajectory_classes"][-1] == out["class"]
+
+
+def test_fit_pb_adds_a_class(trained, workdir):
+    import shutil
+
+    shutil.copy(workdir / "model.safetensors", workdir / "plus.safetensors")
+    synthetic.make_dataset(workdir / "new", masses=synthetic.UNSEEN, episodes=2, steps=120, seed=9)
+    out = last_json(
+        run("fit-pb", "plus.safetensors", "new/m1.4", "--add-class", "m1.4", "--json", "--epochs", "50", cwd=workdir)
+    )
+    assert len(out["pb"]) == 2 and out["nearest"] in trained["classes"]
+    info = last_json(run("inspect", "plus.safetensors", "--json", cwd=workdir))
+    assert info["classes"][-1] == "m1.4" and info["pb"][-1] == pytest.approx(out["pb"], abs=1e-5)
+
+
+def test_detect_json_csv_and_plot(trained, workdir):
+    out = last_json(
+        run(
+            "detect",
+            "model.safetensors",
+            "data/m4/ep00.csv",
+            "--pb",
+            "m0.5",
+            "--json",
+            "--csv",
+            "d.csv",
+            "--plot",
+            "d.png",
+            cwd=workdir,
+        )
+    )
+    assert {"threshold", "distances", "per_signal", "anomalies", "first_anomaly"} <= set(out)
+    assert len(out["distances"]) == len(out["steps"]) == len(out["per_signal"]["q"])
+    assert set(out["per_signal"]) == {"q", "dq"}
+    assert out["first_anomaly"] == (out["anomalies"][0] if out["anomalies"] else None)
+    assert (workdir / "d.png").exists() and "d_q" in (workdir / "d.csv").read_text().splitlines()[0]
+
+
+def test_calibrate_on_given_episodes(trained, workdir):
+    import shutil
+
+    shutil.copy(workdir / "model.safetensors", workdir / "cal.safetensors")
+    run("calibrate", "cal.safetensors", "data/m1", "data/m2/ep00.csv", "--sigma", "4", cwd=workdir)
+    info = last_json(run("inspect", "cal.safetensors", "--json", cwd=workdir))
+    assert info["report"]["anomaly_calibration"].startswith("4 given episodes")
+
+
 @pytest.mark.parametrize(
     "args, expected",
     [
@@ -84,6 +151,10 @@ def test_plot_pb(trained, workdir):
         (["simulate", "model.safetensors", "data/m1/none.csv"], "none.csv: episode file not found"),
         (["simulate", "model.safetensors", "data/m1/ep00.csv", "--pb", "m9"], "unknown class 'm9'"),
         (["train", "config.yaml", "data", "-o", "x.safetensors", "--epochs", "0"], "--epochs"),
+        (["plot-pb", "model.safetensors", "--traj", "config.yaml"], "not a PB trajectory of this model"),
+        (["detect", "model.safetensors", "data/m1/ep00.csv", "--pb", "heavy"], "unknown class 'heavy'"),
+        (["fit-pb", "model.safetensors", "data/m1/ep00.csv", "--add-class", "a/b"], "--add-class 'a/b'"),
+        (["adapt", "model.safetensors", "config.yaml"], "unsupported episode format '.yaml'"),
     ],
 )
 def test_bad_input_gives_one_clear_line(trained, workdir, args, expected):

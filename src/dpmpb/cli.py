@@ -3,7 +3,13 @@
     dpmpb train CONFIG DATA -o MODEL     train a model (structure selection, PB, per-signal losses)
     dpmpb inspect MODEL                  what a model file holds
     dpmpb simulate MODEL EPISODE         roll the model forward over an episode (CSV + PNG)
-    dpmpb plot-pb MODEL -o pb.png        the PB map
+    dpmpb plot-pb MODEL -o pb.png        the PB map (with --traj: online PB trajectories)
+    dpmpb adapt MODEL EPISODE            stream an episode through the Online PB Updater
+    dpmpb recognize MODEL EPISODE        which trained condition an episode is in
+    dpmpb fit-pb MODEL EPISODE...        the PB of a new condition (W frozen), optionally added as a class
+    dpmpb detect MODEL EPISODE           anomaly scores of an episode
+    dpmpb calibrate MODEL EPISODE...     recalibrate the anomaly detector on normal episodes
+    dpmpb collect --env ROBOT -o DATA    record episodes by random motion or teaching
 
 Every command that takes `--json` prints one JSON object as its last line of stdout (human output then goes to
 stderr). Bad input ends with `error: ...` naming the file, field or argument, and exit status 2.
@@ -216,13 +222,335 @@ def _plot_pb(model, path: Path, trajectories=(), points=()) -> None:
 def plot_pb_cmd(
     model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")] = Path("pb.png"),
+    traj: Annotated[
+        list[Path] | None, typer.Option("--traj", help="PB trajectory CSV from `adapt -o` (repeatable).")
+    ] = None,
 ) -> None:
-    """The PB map: the trained p_k, one colour per class (PCA to 2-D when pb_dim > 2)."""
+    """The PB map: the trained p_k, one colour per class (PCA to 2-D when pb_dim > 2), online trajectories."""
     from dpmpb.modelfile import load_model
+    from dpmpb.online import read_trajectory
 
     model = load_model(model_path)
-    _plot_pb(model, output, points=[("current", model.p)])
+    trajectories = [(t.stem, read_trajectory(t, model.pb.shape[1])) for t in traj or []]
+    _plot_pb(model, output, trajectories=trajectories, points=[("current", model.p)])
     Reporter.terminal().info(f"PB map written to {output}")
+
+
+def _episodes(paths: list[Path], config) -> list:
+    """Episode files, class folders (their episodes) or dataset folders (all their episodes)."""
+    from dpmpb.data import EPISODE_SUFFIXES, load_dataset, load_episode
+
+    out = []
+    for path in paths:
+        if path.is_dir() and any(p.suffix.lower() in EPISODE_SUFFIXES for p in path.iterdir() if p.is_file()):
+            out += [load_episode(f, config) for f in sorted(path.iterdir()) if f.suffix.lower() in EPISODE_SUFFIXES]
+        elif path.is_dir():
+            out += load_dataset(path, config).episodes
+        else:
+            out.append(load_episode(path, config))
+    return out
+
+
+def _stream(model, episode, init: str | None, rep: Reporter, live: bool):
+    """Push the episode through the online updater, with a live table; returns the step results."""
+    from rich.live import Live
+    from rich.table import Table
+
+    from dpmpb.online import OnlinePBUpdater
+
+    updater = OnlinePBUpdater(model, p0=None if init is None else model.initial_pb(init))
+
+    def table(r):
+        t = Table(title=f"online PB update: {episode.name}")
+        for col in ("step", "PB", "nearest class", "distance", "update loss"):
+            t.add_column(col)
+        t.add_row(
+            f"{r.step + 1}/{len(episode)}",
+            np.array2string(r.p, precision=3),
+            r.cls,
+            f"{r.distance:.3f}",
+            "(buffer filling)" if r.loss is None else f"{r.loss:.4f}",
+        )
+        return t
+
+    results = []
+    if not live or rep.console is None:
+        return list(updater.stream(episode.x))
+    with Live(console=rep.console, refresh_per_second=8) as view:
+        for r in updater.stream(episode.x):
+            results.append(r)
+            if r.step % 5 == 0 or r.step == len(episode) - 1:
+                view.update(table(r))
+    return results
+
+
+@app.command()
+def adapt(
+    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
+    episode: Annotated[Path, typer.Argument(help="Episode file streamed step by step.")],
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="Write the PB trajectory CSV here.")] = None,
+    save: Annotated[bool, typer.Option("--save", help="Write the final p into the model file.")] = False,
+    init: Annotated[
+        str | None, typer.Option(help="Initial p: 'mean', 'zeros' or a class (default: online.init).")
+    ] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Stream an episode through the Online PB Updater: PB, nearest class and prediction error as it adapts."""
+    from dpmpb.data import load_episode
+    from dpmpb.modelfile import load_model, save_model
+    from dpmpb.online import write_trajectory
+
+    model = load_model(model_path)
+    ep = load_episode(episode, model.config)
+    rep = _reporter(as_json)
+    results = _stream(model, ep, init, rep, live=True)
+    last = results[-1]
+    if output is not None:
+        write_trajectory(output, results)
+        rep.info(f"PB trajectory written to {output}")
+    if save:
+        model.p = last.p
+        save_model(model, model_path)
+        rep.info(f"current PB saved into {model_path}")
+    rep.info(f"final PB {np.array2string(last.p, precision=3)}: {last.cls} (distance {last.distance:.3f})")
+    if as_json:
+        _emit(_recognition(results))
+
+
+def _recognition(results) -> dict[str, Any]:
+    last = results[-1]
+    return {
+        "class": last.cls,
+        "distance": last.distance,
+        "pb": _floats(last.p),
+        "steps": len(results),
+        "trajectory_classes": [r.cls for r in results],
+    }
+
+
+@app.command()
+def recognize(
+    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
+    episode: Annotated[Path, typer.Argument(help="Episode file streamed step by step.")],
+    init: Annotated[
+        str | None, typer.Option(help="Initial p: 'mean', 'zeros' or a class (default: online.init).")
+    ] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Recognise the condition of an episode: the nearest trained class of the online-updated PB."""
+    from dpmpb.data import load_episode
+    from dpmpb.modelfile import load_model
+    from dpmpb.online import steps_to_recognize
+
+    model = load_model(model_path)
+    ep = load_episode(episode, model.config)
+    results = _stream(model, ep, init, _reporter(as_json), live=False)
+    out = _recognition(results)
+    if as_json:
+        _emit(out)
+        return
+    settled = steps_to_recognize(out["trajectory_classes"], out["class"])
+    Reporter.terminal().info(
+        f"{ep.name}: [bold]{out['class']}[/bold] (distance {out['distance']:.3f}, recognised since step {settled})"
+    )
+
+
+@app.command("fit-pb")
+def fit_pb_cmd(
+    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
+    episodes: Annotated[list[Path], typer.Argument(help="Episode files or folders of one new condition.")],
+    add_class: Annotated[
+        str | None, typer.Option("--add-class", help="Add the fitted p to the model's table as this class.")
+    ] = None,
+    epochs: Annotated[int | None, typer.Option(help="Gradient steps (default: online.fit_epochs).", min=1)] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Fit one PB to episodes of a (new) condition with W frozen; optionally add it to the model as a class."""
+    from dpmpb.config import CLASS_NAME
+    from dpmpb.data import Dataset
+    from dpmpb.modelfile import load_model, save_model
+    from dpmpb.online import fit_pb
+
+    model = load_model(model_path)
+    if add_class is not None and not CLASS_NAME.match(add_class):
+        raise DpmpbError(f"--add-class {add_class!r}: a class name must match {CLASS_NAME.pattern}")
+    eps = _episodes(episodes, model.config)
+    p, losses = fit_pb(model, Dataset(eps), epochs=epochs)
+    near, dist = model.recognize(p)
+    rep = _reporter(as_json)
+    rep.info(
+        f"fitted PB {np.array2string(p, precision=3)} on {len(eps)} episode(s), loss {losses[0]:.4f} -> "
+        f"{losses[-1]:.4f}; nearest trained class {near} (distance {dist:.3f})"
+    )
+    if add_class is not None:
+        model.pb = np.vstack([model.pb, p[None]])
+        model.episodes = [*model.episodes, f"{add_class}/fit-pb"]
+        model.episode_classes = [*model.episode_classes, add_class]
+        save_model(model, model_path)
+        rep.info(f"added class {add_class!r} to {model_path}")
+    if as_json:
+        _emit({"pb": _floats(p), "nearest": near, "distance": dist, "loss": float(losses[-1])})
+
+
+@app.command()
+def detect(
+    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file (with anomaly calibration).")],
+    episode: Annotated[Path, typer.Argument(help="Episode file to score.")],
+    pb: Annotated[str | None, typer.Option(help="PB to hold: a class name, 'mean' or 'current' (default).")] = None,
+    csv: Annotated[Path | None, typer.Option(help="Write the scores per step to this CSV.")] = None,
+    plot: Annotated[Path | None, typer.Option(help="Plot d over time with the threshold to this PNG.")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Score an episode with the Anomaly Detector: Mahalanobis distance of the one-step prediction error."""
+    from dpmpb.anomaly import AnomalyDetector
+    from dpmpb.data import load_episode, write_table
+    from dpmpb.modelfile import load_model
+    from dpmpb.plots import plot_series
+
+    model = load_model(model_path)
+    detector = AnomalyDetector.from_model(model)
+    ep = load_episode(episode, model.config, min_rows=model.config.train.n_burn + 2)
+    p = None if pb in (None, "current") else model.initial_pb(pb)
+    det = detector.detect(ep.x, p)
+    if csv is not None:
+        cols = {"step": det.steps, "d": det.distances, "anomaly": (det.distances > det.threshold).astype(np.int8)}
+        cols.update({f"d_{k}": v for k, v in det.per_signal.items()})
+        write_table(csv, cols)
+    if plot is not None:
+        panels = [("d (all)", [("d", det.distances)])]
+        panels += [(f"d ({k})", [("d", v)]) for k, v in det.per_signal.items()]
+        hlines = [(0, det.threshold, "threshold")]
+        hlines += [(i + 1, det.thresholds[k], "threshold") for i, k in enumerate(det.per_signal)]
+        plot_series(det.steps, panels, plot, title=f"anomaly score of {ep.name}", hlines=hlines)
+    out = {
+        "threshold": det.threshold,
+        "steps": det.steps.tolist(),
+        "distances": _floats(det.distances),
+        "per_signal": {k: _floats(v) for k, v in det.per_signal.items()},
+        "thresholds": det.thresholds,
+        "anomalies": det.anomalies,
+        "first_anomaly": det.first_anomaly,
+        "calibration": det.calibration,
+    }
+    if as_json:
+        _emit(out)
+        return
+    rep = Reporter.terminal()
+    rate = 100 * det.rate()
+    rep.info(
+        f"{ep.name}: {len(det.anomalies)} anomalous steps of {len(det.steps)} ({rate:.1f}%), first at "
+        f"{det.first_anomaly}; threshold {det.threshold:.2f}"
+    )
+    for k in det.per_signal:
+        rep.info(f"  {k}: {len(det.signal_anomalies(k))} steps above its threshold {det.thresholds[k]:.2f}")
+
+
+@app.command()
+def calibrate(
+    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
+    episodes: Annotated[list[Path], typer.Argument(help="Normal episodes (files or folders).")],
+    sigma: Annotated[float | None, typer.Option(help="Threshold = mean + sigma std of d.", min=0.0)] = None,
+) -> None:
+    """Recalibrate the Anomaly Detector on given normal episodes (each with a p fitted to it)."""
+    from dpmpb.anomaly import AnomalyDetector
+    from dpmpb.data import Dataset
+    from dpmpb.modelfile import load_model, save_model
+    from dpmpb.online import fit_pb
+
+    model = load_model(model_path)
+    cfg = model.config.anomaly.model_copy(update={} if sigma is None else {"sigma": sigma})
+    eps = _episodes(episodes, model.config)
+    pbs = [fit_pb(model, Dataset([e]))[0] for e in eps]
+    detector = AnomalyDetector.calibrate(model, eps, pbs, cfg)
+    detector.store()
+    model.report["anomaly_calibration"] = f"{len(eps)} given episodes, each with a fitted p"
+    save_model(model, model_path)
+    Reporter.terminal().info(
+        f"anomaly threshold {detector.threshold:.3f} from {len(eps)} episodes; saved into {model_path}"
+    )
+
+
+def _env_and_config(entry: str, config_path: Path | None, env_config: Path | None = None):
+    """(Gymnasium entry, config): a built-in task name or id brings its ready config; else `--config` is needed."""
+    from dpmpb import synthetic as syn
+    from dpmpb.config import load_config
+    from dpmpb.tasks import GYM_IDS, TASKS, task_config
+
+    builtin = {f"dpmpb.tasks.{t}:make": t for t in TASKS} | {
+        k: v.split(".")[-1].split(":")[0] for k, v in GYM_IDS.items()
+    }
+    task = entry if entry in TASKS else builtin.get(entry)
+    if entry in TASKS:
+        entry = f"dpmpb.tasks.{entry}:make"
+    if config_path is not None:
+        cfg = load_config(config_path)
+    elif task in TASKS:
+        cfg = task_config(task)
+    elif task == "synthetic" or entry == "dpmpb.synthetic:make":
+        cfg = syn.config()
+    else:
+        raise DpmpbError(f"--env {entry!r} is not a built-in robot: give its --config (signals and env section)")
+    if env_config is not None:
+        import yaml
+
+        from dpmpb.config import EnvConfig, format_validation_error
+
+        raw = yaml.safe_load(env_config.read_text()) if env_config.is_file() else None
+        if not isinstance(raw, dict):
+            raise DpmpbError(f"{env_config}: not a YAML mapping (or not found); expected observation: and action:")
+        raw = raw.get("env", raw)
+        try:
+            cfg.env = EnvConfig.model_validate(raw)
+        except Exception as err:
+            from pydantic import ValidationError
+
+            if isinstance(err, ValidationError):
+                raise DpmpbError(format_validation_error(err, raw, str(env_config))) from None
+            raise DpmpbError(f"{env_config}: {err}") from None
+        cfg = type(cfg).model_validate(cfg.model_dump())
+    return entry, cfg
+
+
+@app.command()
+def collect(
+    env: Annotated[str, typer.Option("--env", help="Robot: hand|wheeled|balance, a Gymnasium id or pkg.mod:fn.")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Dataset folder; writes DATA/<condition>/ep*.")],
+    condition: Annotated[str | None, typer.Option(help="Condition name (passed to the environment).")] = None,
+    episodes: Annotated[int, typer.Option(help="Episodes to record.", min=1)] = 1,
+    steps: Annotated[int, typer.Option(help="Steps per episode.", min=2)] = 300,
+    config: Annotated[
+        Path | None, typer.Option(help="Config (signals, env mapping); built-in robots have one.")
+    ] = None,
+    motion: Annotated[str, typer.Option(help="Random motion: 'uniform' draws or a bounded random 'walk'.")] = "uniform",
+    step: Annotated[float, typer.Option(help="Random walk / keyboard step, as a fraction of each range.")] = 0.1,
+    teach: Annotated[
+        str | None, typer.Option(help="Teaching instead of random motion: 'keyboard' or pkg.module:policy.")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the environment and the random motion.")] = 0,
+    realtime: Annotated[bool, typer.Option(help="Run at the control period in wall-clock time.")] = False,
+) -> None:
+    """Record episodes by random motion or teaching into DATA/<condition>/<episode>.parquet."""
+    from dpmpb.collect import KeyboardTeacher, load_policy, random_motion
+    from dpmpb.collect import collect as run_collect
+    from dpmpb.config import CLASS_NAME
+
+    if condition is not None and not CLASS_NAME.match(condition):
+        raise DpmpbError(f"--condition {condition!r}: a condition name must match {CLASS_NAME.pattern}")
+    entry, cfg = _env_and_config(env, config)
+    rep = Reporter.terminal()
+    if teach == "keyboard":
+        with KeyboardTeacher(cfg, step=step) as teacher:
+            rep.info(f"teaching with the keyboard: {teacher.help()}; Ctrl-C ends the episode")
+            results = run_collect(entry, cfg, condition, episodes, steps, output, lambda i: teacher, seed, True, rep)
+    else:
+        if teach is not None:
+            policy = load_policy(teach, cfg)
+            factory = lambda i: policy
+        else:
+            factory = lambda i: random_motion(cfg, motion, step, seed + 1000 + i)
+        results = run_collect(entry, cfg, condition, episodes, steps, output, factory, seed, realtime, rep)
+    for path, report in results:
+        rep.info(f"{path}: {report.steps} steps" + (" (interrupted)" if report.interrupted else ""))
 
 
 @app.command()

@@ -63,7 +63,7 @@ def min_length(config: Config) -> int:
 
 
 # -- reading ---------------------------------------------------------------------------------------------
-def _read_table(path: Path) -> dict[str, np.ndarray]:
+def read_table(path: Path) -> dict[str, np.ndarray]:
     """Column name -> 1-D array, as stored (numeric or not)."""
     suffix = path.suffix.lower()
     try:
@@ -141,7 +141,7 @@ def load_episode(path: str | Path, config: Config, cls: str | None = None, min_r
         raise DataError(f"{path}: episode file not found")
     if path.suffix.lower() not in EPISODE_SUFFIXES:
         raise DataError(f"{path}: unsupported episode format {path.suffix!r}; use .csv, .parquet or .npz")
-    table = _read_table(path)
+    table = read_table(path)
     columns = []
     for sig in config.ordered:
         for col in sig.column_names:

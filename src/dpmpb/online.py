@@ -1,26 +1,44 @@
-"""Moving only p: offline PB fitting of a new condition (and, with the buffer, the Online PB Updater).
+"""Moving only p: the Online PB Updater, recognition of the current condition, and offline PB fitting.
 
-Both take the trainer's window loss and differentiate it with respect to `p` alone, the weights W frozen.
+All three take the trainer's window loss and differentiate it with respect to `p` alone, the weights W frozen:
+
+- `OnlinePBUpdater`: a FIFO buffer of the newest `n_max` steps; once it holds `n_thre`, every new step runs `epochs`
+  steps of MomentumSGD on `p` over `batch` windows drawn from the buffer. The buffer is a fixed-size array whose
+  valid part is given by a count, so the compiled update never recompiles inside a loop.
+- recognition: the class of the nearest trained `p_k` centroid, and its distance, after every step.
+- `fit_pb`: the same loss over all windows of whole episodes, Adam, many steps (a new condition, offline).
+
+The update loss can take extra objective terms on the model's own rollout (the paper's motion-style update:
+maximise the predicted control velocity while still predicting the data).
 """
 
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from dpmpb.data import Dataset
+from dpmpb.config import OnlineConfig
+from dpmpb.data import Dataset, Episode
+from dpmpb.errors import ConfigError
 from dpmpb.losses import batch_loss
 from dpmpb.model import Model
-from dpmpb.network import Layout
+from dpmpb.network import Layout, Params, expand
 from dpmpb.trainer import gather, pack, window_index
 
 FIT_BATCH = 512
 
+RolloutTerm = Callable[[jax.Array, jax.Array | None], jax.Array]
+"""An extra update-loss term: f(predicted outputs `(T, N_out)`, variances or None) -> scalar, where the prediction is
+the model's own rollout over a buffer window from its first row (controls fed back for a CTM)."""
 
+
+# -- offline fitting ---------------------------------------------------------------------------------------
 @functools.partial(jax.jit, static_argnames=("layout", "n_burn", "width", "burn_loss"))
 def _fit_loop(params, layout, x, index, rows, p0, lr, n_burn, width, burn_loss):
     opt = optax.adam(lr)
@@ -61,10 +79,9 @@ def fit_pb(
     rows = np.stack([rng.permutation(len(index))[:batch] for _ in range(epochs)]).astype(np.int32)
     init = cfg.online.init if init is None else init
     p0 = model.initial_pb(init) if isinstance(init, str) else np.asarray(init)
-    layout: Layout = model.layout
     p, values = _fit_loop(
         model.params,
-        layout,
+        model.layout,
         jnp.asarray(x),
         jnp.asarray(index),
         jnp.asarray(rows),
@@ -75,3 +92,221 @@ def fit_pb(
         cfg.train.burn_loss,
     )
     return np.asarray(p), np.asarray(values)
+
+
+@functools.partial(jax.jit, static_argnames=("layout", "n_burn", "width"))
+def _windows_loss(params, layout, x, index, p, n_burn, width):
+    windows = gather(x, index, width)
+    return batch_loss(params, layout, windows, jnp.broadcast_to(p, (index.shape[0], p.shape[0])), n_burn)[0]
+
+
+def prediction_loss(model: Model, episodes: Dataset | Episode, p: np.ndarray) -> float:
+    """Mean window loss of `p` over every window of the episodes (the trainer's loss, normalised units)."""
+    dataset = episodes if isinstance(episodes, Dataset) else Dataset([episodes])
+    cfg = model.config.train
+    width = cfg.n_burn + cfg.n_step + 1
+    x, lengths = pack(dataset, model.normalizer)
+    index = window_index(lengths, width, 1)
+    loss = _windows_loss(
+        model.params, model.layout, jnp.asarray(x), jnp.asarray(index), jnp.asarray(p, jnp.float32), cfg.n_burn, width
+    )
+    return float(loss)
+
+
+# -- the online updater ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _UpdateSpec:
+    """The static part of the compiled update."""
+
+    layout: Layout
+    n_max: int
+    n_burn: int
+    width: int
+    batch: int
+    epochs: int
+    lr: float
+    momentum: float
+    rollout_weight: float
+    extra: RolloutTerm | None
+
+    def optimizer(self) -> optax.GradientTransformation:
+        """MomentumSGD, as in the paper."""
+        return optax.sgd(self.lr, momentum=self.momentum or None)
+
+
+def _update_loss(spec: _UpdateSpec, params: Params, windows: jax.Array, p: jax.Array) -> jax.Array:
+    pbs = jnp.broadcast_to(p, (windows.shape[0], p.shape[0]))
+    loss = spec.rollout_weight * batch_loss(params, spec.layout, windows, pbs, spec.n_burn)[0]
+    if spec.extra is not None:
+        feed_u = any(j >= spec.layout.s_dim for j in spec.layout.out_idx)
+
+        def own_rollout(window):
+            (mean, var), _ = expand(params, spec.layout, window[:-1], p, 0, feed_controls=feed_u)
+            return spec.extra(mean, var)
+
+        loss = loss + jax.vmap(own_rollout)(windows).mean()
+    return loss
+
+
+@functools.partial(jax.jit, static_argnames="spec")
+def _update(spec: _UpdateSpec, params, buffer, count, p, opt_state, key):
+    """`epochs` MomentumSGD steps on p over `batch` windows drawn from the valid part of the buffer."""
+    opt = spec.optimizer()
+    low = spec.n_max - count  # the newest `count` rows are valid; windows must lie inside them
+    high = spec.n_max - spec.width
+
+    def one(carry, k):
+        p, opt_state = carry
+        starts = jax.random.randint(k, (spec.batch,), low, high + 1)
+        windows = jax.vmap(lambda s: jax.lax.dynamic_slice_in_dim(buffer, s, spec.width, axis=0))(starts)
+        value, g = jax.value_and_grad(lambda q: _update_loss(spec, params, windows, q))(p)
+        updates, opt_state = opt.update(g, opt_state, p)
+        return (optax.apply_updates(p, updates), opt_state), value
+
+    (p, opt_state), values = jax.lax.scan(one, (p, opt_state), jax.random.split(key, spec.epochs))
+    return p, opt_state, values.mean()
+
+
+@dataclass
+class UpdateResult:
+    """What one new step did: the PB after it, the loss of the update (None before `n_thre`), the recognition."""
+
+    step: int
+    p: np.ndarray
+    loss: float | None
+    cls: str
+    distance: float
+
+
+@dataclass
+class OnlinePBUpdater:
+    """Adapt p to the newest data, step by step; W is never touched.
+
+    updater = OnlinePBUpdater(model)
+    for row in stream:               # row: one step of x = (s, u), data units
+        result = updater.push(row)   # result.p, result.cls, result.distance, result.loss
+    """
+
+    model: Model
+    config: OnlineConfig | None = None
+    p0: np.ndarray | None = None
+    extra: RolloutTerm | None = None
+    seed: int = 0
+    history: list[UpdateResult] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        cfg = self.config or self.model.config.online
+        self.config = cfg
+        train = self.model.config.train
+        n_burn = train.n_burn if cfg.n_burn is None else cfg.n_burn
+        n_step = train.n_step if cfg.n_step is None else cfg.n_step
+        width = n_burn + n_step + 1
+        if cfg.n_max < width:
+            raise ConfigError(
+                f"online.n_max ({cfg.n_max}) is shorter than one window (n_burn + n_step + 1 = {width}); raise "
+                "online.n_max or set online.n_step / online.n_burn"
+            )
+        self._spec = _UpdateSpec(
+            self.model.layout,
+            cfg.n_max,
+            n_burn,
+            width,
+            cfg.batch,
+            cfg.epochs,
+            cfg.lr,
+            cfg.momentum,
+            cfg.rollout_weight,
+            self.extra,
+        )
+        self._start = max(cfg.n_thre, width)
+        self._classes, self._centroids = self.model.centroids()
+        self.reset(self.p0)
+
+    def reset(self, p0: np.ndarray | str | None = None) -> None:
+        """Empty the buffer and start again from `p0` (a vector, 'mean', 'zeros' or a class; default online.init)."""
+        if p0 is None or isinstance(p0, str):
+            p0 = self.model.initial_pb(p0 or self.config.init)
+        self.p = jnp.asarray(p0, jnp.float32)
+        self._opt_state = self._spec.optimizer().init(self.p)
+        self._buffer = np.zeros((self._spec.n_max, self.model.layout.x_dim), np.float32)
+        self.count = 0
+        self._key = jax.random.PRNGKey(self.seed)
+        self.history = []
+
+    @property
+    def ready(self) -> bool:
+        """True once the buffer holds enough steps to update."""
+        return self.count >= self._start
+
+    def push(self, row: np.ndarray, update: bool = True) -> UpdateResult:
+        """Add one step `x = (s, u)` (data units, `(S + U,)`) and, once `ready` (and if `update`), update p."""
+        z = self.model.normalizer.encode(np.asarray(row, np.float64)[None])[0]
+        self._buffer[:-1] = self._buffer[1:]
+        self._buffer[-1] = z
+        self.count = min(self.count + 1, self._spec.n_max)
+        loss = None
+        if self.ready and update:
+            self._key, k = jax.random.split(self._key)
+            self.p, self._opt_state, value = _update(
+                self._spec, self.model.params, jnp.asarray(self._buffer), self.count, self.p, self._opt_state, k
+            )
+            loss = float(value)
+        p = np.asarray(self.p)
+        cls, dist = self.model.recognize(p)
+        result = UpdateResult(len(self.history), p, loss, cls, dist)
+        self.history.append(result)
+        return result
+
+    def stream(self, x: np.ndarray) -> Iterator[UpdateResult]:
+        """Push every row of `x` `(T, S + U)` in turn."""
+        for row in x:
+            yield self.push(row)
+
+    def trajectory(self) -> np.ndarray:
+        """PB after every pushed step, `(T, P)`."""
+        return np.stack([r.p for r in self.history]) if self.history else np.zeros((0, self.p.shape[0]))
+
+
+def steps_to_recognize(classes: list[str], target: str, since: int = 0) -> int | None:
+    """Steps after `since` until the recognised class becomes `target` and stays so; None if it never settles."""
+    settled = None
+    for t in range(len(classes) - 1, since - 1, -1):
+        if classes[t] != target:
+            break
+        settled = t
+    return None if settled is None else settled - since
+
+
+# -- trajectories on disk ----------------------------------------------------------------------------------
+def write_trajectory(path, results: list[UpdateResult]) -> None:
+    """The PB trajectory as CSV: step, pb_0 .. pb_{P-1}, class, distance, loss (empty before updates start)."""
+    from dpmpb.data import write_table
+
+    pb = np.stack([r.p for r in results])
+    columns: dict[str, np.ndarray] = {"step": np.asarray([r.step for r in results])}
+    columns.update({f"pb_{i}": pb[:, i] for i in range(pb.shape[1])})
+    columns["class"] = np.asarray([r.cls for r in results])
+    columns["distance"] = np.asarray([r.distance for r in results])
+    columns["loss"] = np.asarray([np.nan if r.loss is None else r.loss for r in results])
+    write_table(path, columns)
+
+
+def read_trajectory(path, pb_dim: int) -> np.ndarray:
+    """The PB columns `(T, P)` of a trajectory CSV written by `write_trajectory` (e.g. `dpmpb adapt -o`)."""
+    from pathlib import Path
+
+    from dpmpb.data import read_table
+    from dpmpb.errors import DataError
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: trajectory file not found")
+    table = read_table(path)
+    names = [f"pb_{i}" for i in range(pb_dim)]
+    missing = [n for n in names if n not in table]
+    if missing:
+        raise DataError(
+            f"{path}: not a PB trajectory of this model: missing column(s) {', '.join(missing)} (the model has "
+            f"pb_dim {pb_dim}); write one with `dpmpb adapt MODEL EPISODE -o traj.csv`"
+        )
+    return np.stack([np.asarray(table[n], np.float64) for n in names], axis=1)

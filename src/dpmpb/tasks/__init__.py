@@ -20,6 +20,24 @@ from dpmpb.config import Config, config_from_dict
 from dpmpb.errors import ConfigError
 
 TASKS = ("hand", "wheeled", "balance")
+GYM_IDS = {
+    "dpmpb/Hand-v0": "dpmpb.tasks.hand:make",
+    "dpmpb/Wheeled-v0": "dpmpb.tasks.wheeled:make",
+    "dpmpb/Balance-v0": "dpmpb.tasks.balance:make",
+    "dpmpb/PointMass-v0": "dpmpb.synthetic:make",
+}
+"""Gymnasium ids of the simulated robots (`gymnasium.make("dpmpb/Hand-v0", condition="hammer")`)."""
+
+
+def _register() -> None:
+    import gymnasium
+
+    for env_id, entry in GYM_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(env_id, entry_point=entry, disable_env_checker=True)
+
+
+_register()
 
 
 def task_module(task: str) -> ModuleType:
