@@ -1,0 +1,187 @@
+"""Data collection: random motion or teaching, recorded by the run time into `DATA/<condition>/<episode>.parquet`.
+
+Random motion (the paper's (1)) draws inside each control range: `uniform` draws a new command every step, `walk`
+is a bounded random walk whose steps are `step` times the range. Teaching (the paper's (2)) is a callable policy
+(`package.module:callable`) or a person at the keyboard.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import select
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from dpmpb.config import Config
+from dpmpb.errors import ConfigError
+from dpmpb.progress import Reporter
+from dpmpb.runtime import EpisodeLog, GymRobot, Policy, Runner, RunReport, resolve_env
+
+
+def control_bounds(config: Config) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) of u, `(U,)` each, in data units."""
+    lo = np.concatenate([s.bounds()[0] for s in config.controls])
+    hi = np.concatenate([s.bounds()[1] for s in config.controls])
+    return lo, hi
+
+
+def random_motion(config: Config, kind: str = "uniform", step: float = 0.1, seed: int = 0) -> Policy:
+    """A random-motion policy inside the control ranges: `uniform` draws, or a bounded random `walk`.
+
+    The walk reflects at the range's ends, so it keeps exploring instead of sticking to a bound.
+    """
+    lo, hi = control_bounds(config)
+    rng = np.random.default_rng(seed)
+    if kind == "uniform":
+        return lambda s, k: rng.uniform(lo, hi)
+    if kind != "walk":
+        raise ConfigError(f"--motion must be 'uniform' or 'walk', got {kind!r}")
+    if not 0 < step <= 1:
+        raise ConfigError(f"--step must be in (0, 1] (a fraction of each control range), got {step}")
+    u = rng.uniform(lo, hi)
+
+    def walk(s: np.ndarray, k: int) -> np.ndarray:
+        nonlocal u
+        u = u + rng.uniform(-1.0, 1.0, len(lo)) * step * (hi - lo)
+        u = np.where(u > hi, 2 * hi - u, u)  # reflect at the bounds
+        u = np.where(u < lo, 2 * lo - u, u)
+        return np.clip(u, lo, hi)
+
+    return walk
+
+
+def load_policy(entry: str, config: Config) -> Policy:
+    """A teaching policy from `package.module:callable`.
+
+    Either `policy(s, k) -> u`, or a factory taking the config and returning one (called when its only parameter is
+    named `config`).
+    """
+    import inspect
+
+    module_name, _, attr = entry.partition(":")
+    if not attr:
+        raise ConfigError(f"--teach {entry!r}: give package.module:callable (or 'keyboard')")
+    try:
+        obj = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as err:
+        raise ConfigError(f"--teach {entry!r}: cannot import {attr!r} from {module_name!r} ({err})") from None
+    params = list(inspect.signature(obj).parameters)
+    return obj(config) if params == ["config"] else obj
+
+
+class KeyboardTeacher:
+    """A person drives the robot from a terminal.
+
+    For control dimension `i`, key `UP[i]` raises the command by `step` times its range and `DOWN[i]` lowers it;
+    space sets every command to the middle of its range; the command is held between key presses. Reads whatever
+    keys arrived since the last step, never waiting.
+    """
+
+    UP = "qwertyuiop"
+    DOWN = "asdfghjkl;"
+
+    def __init__(self, config: Config, fd: int | None = None, step: float = 0.1):
+        self.lo, self.hi = control_bounds(config)
+        if len(self.lo) > len(self.UP):
+            raise ConfigError(f"keyboard teaching drives at most {len(self.UP)} control dimensions, not {len(self.lo)}")
+        self.fd = sys.stdin.fileno() if fd is None else fd
+        self.step = step
+        self.u = (self.lo + self.hi) / 2
+        self._saved = None
+
+    def help(self) -> str:
+        """Which keys move which dimension."""
+        return (
+            ", ".join(f"{self.UP[i]}/{self.DOWN[i]}: u[{i}] up/down" for i in range(len(self.lo))) + ", space: centre"
+        )
+
+    def __enter__(self) -> KeyboardTeacher:
+        if os.isatty(self.fd):  # keys one at a time, without echo, while teaching
+            import termios
+            import tty
+
+            self._saved = termios.tcgetattr(self.fd)
+            tty.setcbreak(self.fd)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._saved is not None:
+            import termios
+
+            termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)
+
+    def __call__(self, s: np.ndarray, k: int) -> np.ndarray:
+        """The command after the keys pressed since the last step."""
+        while select.select([self.fd], [], [], 0)[0]:
+            key = os.read(self.fd, 1).decode(errors="ignore")
+            if not key:
+                break
+            if key == " ":
+                self.u = (self.lo + self.hi) / 2
+            elif key in self.UP[: len(self.lo)]:
+                i = self.UP.index(key)
+                self.u[i] += self.step * (self.hi[i] - self.lo[i])
+            elif key in self.DOWN[: len(self.lo)]:
+                i = self.DOWN.index(key)
+                self.u[i] -= self.step * (self.hi[i] - self.lo[i])
+            self.u = np.clip(self.u, self.lo, self.hi)
+        return self.u.copy()
+
+
+def next_episode_paths(root: Path, condition: str, n: int, suffix: str = ".parquet") -> list[Path]:
+    """`n` new episode paths in `root/condition/`, numbered after the episodes already there."""
+    folder = root / condition
+    taken = {p.stem for p in folder.glob("ep*")} if folder.exists() else set()
+    out, i = [], 0
+    while len(out) < n:
+        name = f"ep{i:03d}"
+        if name not in taken:
+            out.append(folder / f"{name}{suffix}")
+        i += 1
+    return out
+
+
+def collect(
+    entry: str,
+    config: Config,
+    condition: str | None,
+    episodes: int,
+    steps: int,
+    root: str | Path,
+    policy_factory: Callable[[int], Policy],
+    seed: int = 0,
+    realtime: bool = False,
+    reporter: Reporter | None = None,
+    reset_options: dict | None = None,
+) -> list[tuple[Path, RunReport]]:
+    """Record `episodes` episodes of `steps` steps each; `policy_factory(i)` gives episode i's policy."""
+    reporter = reporter or Reporter.quiet()
+    root = Path(root)
+    label = condition or "default"
+    results = []
+    paths = next_episode_paths(root, label, episodes)
+    with reporter.steps(f"collecting {label}", episodes * steps) as advance:
+        for i, path in enumerate(paths):
+            env = resolve_env(entry, condition)
+            robot = GymRobot(env, config)
+            robot.reset(seed=seed + i, options=reset_options)
+            runner = Runner(
+                robot,
+                config,
+                policy=policy_factory(i),
+                log=EpisodeLog(path, config),
+                realtime=realtime,
+                on_step=lambda k, extra: advance(),
+            )
+            try:
+                report = runner.run(steps)
+            finally:
+                robot.close()
+            results.append((path, report))
+            if report.interrupted:
+                break
+    return results

@@ -1,0 +1,545 @@
+"""The run time (the paper's Data Collector and its consumers): a loop at a fixed control period over a robot.
+
+Every step: read the newest observation -> anomaly score of its prediction error -> hand the previous step to the
+Online PB Updater (a thread beside the loop, never waited on) -> controller (or a policy) -> send `u` -> log the
+step. Steps that overrun the period, stale or missing observations and exceptions are counted and reported; a
+controller or updater exception holds the last safe command; Ctrl-C or a crash keeps everything recorded.
+
+The robot is anything implementing `Robot`: a Gymnasium environment through `GymRobot`, or a live bridge whose
+observations arrive asynchronously with timestamps. `check_robot` tells an implementer what is wrong.
+"""
+
+from __future__ import annotations
+
+import abc
+import importlib
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dpmpb.config import Config, EnvConfig
+from dpmpb.data import episode_columns, write_table
+from dpmpb.errors import ConfigError, RobotError
+
+Policy = Callable[[np.ndarray, int], np.ndarray]
+"""A policy without a model: (observed state `(S,)`, step) -> control `(U,)` in data units."""
+
+
+# -- the robot interface -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Observation:
+    """One sensed state: `s` `(S,)` in the config's state-signal order and units, at robot time `stamp` (s)."""
+
+    s: np.ndarray
+    stamp: float
+    info: dict = field(default_factory=dict)
+
+
+class Robot(abc.ABC):
+    """What the run time needs from a robot, simulated or live.
+
+    Contract:
+    - `period`: the control period in seconds (> 0).
+    - `latest()` returns the newest observation, or None while none has arrived; it never blocks. Observations may
+      arrive asynchronously: the loop always takes the newest and treats one that is older than `max_age` (robot
+      time) or already used as stale.
+    - `send(u)` commands `u` `(U,)` (data units, the config's control-signal order, inside their ranges); it returns
+      at once.
+    - `now()` is the robot's clock in seconds; `wait_until(t)` returns once it has reached `t` (a live robot sleeps,
+      a simulator steps its physics and makes the next observation available).
+    - `close()` releases the robot.
+    """
+
+    period: float
+
+    @abc.abstractmethod
+    def latest(self) -> Observation | None:
+        """The newest observation (never blocks)."""
+
+    @abc.abstractmethod
+    def send(self, u: np.ndarray) -> None:
+        """Command `u` `(U,)`."""
+
+    @abc.abstractmethod
+    def now(self) -> float:
+        """Robot clock (s)."""
+
+    @abc.abstractmethod
+    def wait_until(self, t: float) -> None:
+        """Return once the robot clock has reached `t`."""
+
+    def close(self) -> None:  # noqa: B027 (optional to override)
+        """Release the robot (default: nothing to do)."""
+
+
+def resolve_env(entry: str, condition: str | None = None, **kwargs: Any):
+    """A Gymnasium environment from a registered id or `package.module:callable` (given `condition` if set)."""
+    import gymnasium
+
+    extra = dict(kwargs, **({"condition": condition} if condition is not None else {}))
+    if ":" in entry and "/" not in entry.split(":")[0]:
+        module_name, _, attr = entry.partition(":")
+        try:
+            factory = getattr(importlib.import_module(module_name), attr)
+        except (ImportError, AttributeError) as err:
+            raise ConfigError(f"--env {entry!r}: cannot import {attr!r} from {module_name!r} ({err})") from None
+        env = factory(**extra)
+    else:
+        import dpmpb.tasks  # noqa: F401  (registers the dpmpb/... ids)
+
+        try:
+            env = gymnasium.make(entry, **extra)
+        except gymnasium.error.Error as err:
+            raise ConfigError(f"--env {entry!r}: {err}") from None
+    if not isinstance(env, gymnasium.Env):
+        raise RobotError(f"--env {entry!r} returned a {type(env).__name__}, not a gymnasium.Env")
+    return env
+
+
+class GymRobot(Robot):
+    """A Gymnasium environment as a robot: the config's `env` section maps its vectors onto the signals.
+
+    Robot time is simulated time: `wait_until` steps the environment with the last command once per period.
+    """
+
+    def __init__(self, env, config: Config, env_config: EnvConfig | None = None, period: float | None = None):
+        self.env = env
+        self.config = config
+        mapping = env_config or config.env
+        if mapping is None or not mapping.observation or not mapping.action:
+            raise ConfigError("the config needs an env section mapping observation and action vectors to signals")
+        missing = [s.name for s in config.states if s.name not in mapping.observation]
+        missing += [s.name for s in config.controls if s.name not in mapping.action]
+        if missing:
+            raise ConfigError(f"env section: no mapping for signal(s) {', '.join(missing)}")
+        self._obs_idx = np.concatenate([mapping.observation[s.name] for s in config.states]).astype(int)
+        self._act_idx = np.concatenate([mapping.action[s.name] for s in config.controls]).astype(int)
+        self.period = float(period or mapping.period or getattr(env.unwrapped, "dt", None) or 0.0)
+        if self.period <= 0:
+            raise ConfigError("the control period is unknown: set env.period in the config")
+        self._n_action = int(np.prod(env.action_space.shape))
+        if self._act_idx.max(initial=-1) >= self._n_action or len(set(self._act_idx)) != len(self._act_idx):
+            raise ConfigError(
+                f"env.action indices {self._act_idx.tolist()} do not fit the action vector of size {self._n_action}"
+            )
+        self._u = np.zeros(len(self._act_idx))
+        self._obs: Observation | None = None
+        self._clock = 0.0
+        self.done = False
+        self.last_info: dict = {}
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> Observation:
+        """Reset the environment; the first observation is at time 0."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._clock, self.done, self.last_info = 0.0, False, info
+        self._obs = self._observe(obs, info)
+        return self._obs
+
+    def _observe(self, obs, info) -> Observation:
+        vec = np.asarray(obs, np.float64).ravel()
+        if self._obs_idx.max(initial=-1) >= len(vec):
+            raise RobotError(
+                f"observation has {len(vec)} values but env.observation uses index {int(self._obs_idx.max())}"
+            )
+        return Observation(vec[self._obs_idx], self._clock, dict(info))
+
+    def latest(self) -> Observation | None:
+        """The observation after the last environment step."""
+        return self._obs
+
+    def send(self, u: np.ndarray) -> None:
+        """Hold `u` for the next environment steps."""
+        self._u = np.asarray(u, np.float64)
+
+    def now(self) -> float:
+        """Simulated time (s)."""
+        return self._clock
+
+    def wait_until(self, t: float) -> None:
+        """Step the environment with the held command until simulated time `t`."""
+        while self._clock + 1e-9 < t and not self.done:
+            action = np.zeros(self._n_action, np.float32)
+            action[self._act_idx] = self._u
+            obs, _, terminated, truncated, info = self.env.step(action.reshape(self.env.action_space.shape))
+            self._clock += self.period
+            self.done = bool(terminated or truncated)
+            self.last_info = info
+            self._obs = self._observe(obs, info)
+
+    def close(self) -> None:
+        """Close the environment."""
+        self.env.close()
+
+
+def check_robot(robot: Robot, config: Config, steps: int = 5) -> list[str]:
+    """Exercise `robot` for a few periods and return what breaks the contract (empty: all fine).
+
+    Checks the period, that observations have the config's state dimension and are finite, that timestamps advance,
+    and that in-range commands are accepted. Like Gymnasium's `check_env`, for implementers of `Robot`.
+    """
+    problems: list[str] = []
+    period = getattr(robot, "period", None)
+    if not isinstance(period, int | float) or not period > 0:
+        return [f"robot.period must be a positive number of seconds, got {period!r}"]
+    lo = np.concatenate([s.bounds()[0] for s in config.controls])
+    hi = np.concatenate([s.bounds()[1] for s in config.controls])
+    names = [c for s in config.states for c in s.column_names]
+    last = None
+    for k in range(steps):
+        try:
+            obs = robot.latest()
+        except Exception as err:
+            return [*problems, f"latest() raised {type(err).__name__}: {err}"]
+        if obs is None:
+            problems.append(f"step {k}: latest() returned no observation")
+        else:
+            s = np.asarray(obs.s)
+            if s.shape != (config.s_dim,):
+                return [
+                    *problems,
+                    f"step {k}: observation has shape {s.shape}, the config's states need "
+                    f"({config.s_dim},): {', '.join(names)}",
+                ]
+            bad = np.flatnonzero(~np.isfinite(s.astype(np.float64)))
+            if bad.size:
+                problems.append(f"step {k}: observation value {names[bad[0]]} is {s[bad[0]]} (not finite)")
+            if last is not None and not obs.stamp > last:
+                problems.append(f"step {k}: timestamp {obs.stamp} does not advance (previous {last})")
+            last = obs.stamp
+        try:
+            robot.send(lo + (hi - lo) * (k % 3) / 2)
+            robot.wait_until(robot.now() + robot.period)
+        except Exception as err:
+            return [*problems, f"step {k}: send()/wait_until() raised {type(err).__name__}: {err}"]
+    return problems
+
+
+# -- logging -------------------------------------------------------------------------------------------------
+class EpisodeLog:
+    """Rows of one run, written as an episode file in the standard layout (plus run-time columns).
+
+    The file is rewritten atomically every `flush_every` steps and at the end, so a crash loses at most the last
+    few steps and Ctrl-C loses nothing.
+    """
+
+    def __init__(self, path: str | Path | None, config: Config, flush_every: int = 200):
+        self.path = None if path is None else Path(path)
+        self.columns = episode_columns(config)
+        self.flush_every = flush_every
+        self.rows: list[np.ndarray] = []
+        self.extra: dict[str, list] = {}
+
+    def append(self, x: np.ndarray, **extra: Any) -> None:
+        """One step: `x` `(S + U,)` and named extra values."""
+        self.rows.append(np.asarray(x, np.float64))
+        n = len(self.rows)
+        for k, v in extra.items():
+            col = self.extra.setdefault(k, [np.nan] * (n - 1))
+            col.append(v)
+        for col in self.extra.values():
+            if len(col) < n:
+                col.append(np.nan)
+        if self.path is not None and n % self.flush_every == 0:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write everything recorded so far (atomically)."""
+        if self.path is None or not self.rows:
+            return
+        x = np.stack(self.rows)
+        cols: dict[str, np.ndarray] = {n: x[:, i] for i, n in enumerate(self.columns)}
+        for k, v in self.extra.items():
+            cols[k] = np.asarray(v, dtype=object if any(isinstance(a, str) for a in v) else np.float64)
+            if cols[k].dtype == object:
+                cols[k] = np.asarray(["" if a is None or (isinstance(a, float) and np.isnan(a)) else str(a) for a in v])
+        write_table(self.path, cols)
+
+
+# -- the online updater beside the loop ----------------------------------------------------------------------
+class InlineUpdater:
+    """Runs an `OnlinePBUpdater` inside the loop: one update per step, reproducible.
+
+    For simulated robots that run faster than real time, where a thread would fall behind by an amount that depends
+    on the machine.
+    """
+
+    def __init__(self, updater):
+        self.updater = updater
+        self.p = np.asarray(updater.p)
+        self.cls, self.distance = updater.model.recognize(self.p)
+        self.updates = 0
+        self.errors: list[str] = []
+
+    def _push(self, rows: list[np.ndarray]) -> None:
+        try:
+            for r in rows[:-1]:
+                self.updater.push(r, update=False)
+            result = self.updater.push(rows[-1])
+            self.p, self.cls, self.distance = result.p, result.cls, result.distance
+            self.updates += result.loss is not None
+        except Exception as err:  # the loop goes on with the last good p
+            self.errors.append(f"{type(err).__name__}: {err}")
+
+    def put(self, row: np.ndarray) -> None:
+        """Hand over one step `x = (s, u)` and update."""
+        self._push([np.asarray(row, np.float64)])
+
+    def close(self, wait: float = 10.0) -> None:
+        """Nothing runs beside the loop."""
+
+
+class BackgroundUpdater(InlineUpdater):
+    """Runs an `OnlinePBUpdater` in a thread; the loop hands it rows and reads the newest `p`, never waiting.
+
+    When updates are slower than the control period, the thread buffers every row and updates once on the newest.
+    """
+
+    def __init__(self, updater):
+        super().__init__(updater)
+        self._queue: queue.Queue = queue.Queue()
+        self._thread = threading.Thread(target=self._run, name="dpmpb-pb-updater", daemon=True)
+        self._thread.start()
+
+    def put(self, row: np.ndarray) -> None:
+        """Hand over one step `x = (s, u)`."""
+        self._queue.put(np.asarray(row, np.float64))
+
+    def _run(self) -> None:
+        while True:
+            row = self._queue.get()
+            if row is None:
+                return
+            rows = [row]
+            while True:  # catch up: buffer every row, update once on the newest
+                try:
+                    rows.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            stop = any(r is None for r in rows)
+            rows = [r for r in rows if r is not None]
+            if rows:
+                self._push(rows)
+            if stop:
+                return
+
+    def close(self, wait: float = 10.0) -> None:
+        """Finish the pending rows (up to `wait` seconds) and stop the thread."""
+        self._queue.put(None)
+        self._thread.join(wait)
+
+
+# -- the loop ------------------------------------------------------------------------------------------------
+@dataclass
+class RunReport:
+    """What a run did."""
+
+    steps: int = 0
+    overruns: int = 0
+    stale: int = 0
+    errors: list[str] = field(default_factory=list)
+    step_ms: list[float] = field(default_factory=list)
+    anomalies: list[int] = field(default_factory=list)
+    interrupted: bool = False
+    ended_by_robot: bool = False
+
+    @property
+    def ms_per_step(self) -> float:
+        """Median computation time of a step (ms)."""
+        return float(np.median(self.step_ms)) if self.step_ms else 0.0
+
+
+class Runner:
+    """The control loop over a robot, with optional model, controller, online updater and anomaly detector.
+
+    Without a model (data collection) only `policy` and logging run. With a model the LSTM state is kept by
+    running the network over the observed stream, every step's prediction error is scored if the model carries an
+    anomaly calibration, and `updater` (an `OnlinePBUpdater`) moves `p`: in a thread beside the loop (`background`,
+    default with `realtime`), or inline, once per step (default for simulated time: reproducible).
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        config: Config,
+        model=None,
+        controller=None,
+        policy: Policy | None = None,
+        updater=None,
+        p: np.ndarray | None = None,
+        refs: Callable[[int, Observation], Any] | None = None,
+        log: EpisodeLog | None = None,
+        realtime: bool = False,
+        max_age: float | None = None,
+        on_step: Callable[[int, dict], None] | None = None,
+        background: bool | None = None,
+    ):
+        if controller is None and policy is None:
+            raise ConfigError("the run time needs a controller or a policy")
+        self.robot, self.config, self.model = robot, config, model
+        self.controller, self.policy = controller, policy
+        self.refs, self.realtime, self.on_step = refs, realtime, on_step
+        self.max_age = 1.5 * robot.period if max_age is None else max_age
+        self.log = log or EpisodeLog(None, config)
+        threaded = realtime if background is None else background
+        self.background = None if updater is None else (BackgroundUpdater if threaded else InlineUpdater)(updater)
+        self.fixed_p = None if p is None else np.asarray(p, np.float32)
+        lo = np.concatenate([s.bounds()[0] for s in config.controls])
+        hi = np.concatenate([s.bounds()[1] for s in config.controls])
+        self.lo, self.hi = lo, hi
+        self.safe_u = np.clip(np.zeros_like(lo), lo, hi)
+        self.detector = None
+        self._tracker = None
+        if model is not None:
+            from dpmpb.anomaly import AnomalyDetector, state_outputs
+
+            if model.anomaly:
+                self.detector = AnomalyDetector.from_model(model)
+            self._state_cols = np.concatenate([np.arange(sl.start, sl.stop) for sl in state_outputs(model).values()])
+            self._tracker = _Tracker(model)
+
+    @property
+    def p(self) -> np.ndarray | None:
+        """The PB in use now: fixed, the online updater's newest, or the model's current."""
+        if self.fixed_p is not None:
+            return self.fixed_p
+        if self.background is not None:
+            return self.background.p
+        return None if self.model is None else np.asarray(self.model.p, np.float32)
+
+    def run(self, steps: int) -> RunReport:
+        """Run `steps` control periods (fewer if the robot ends the episode); always writes the log."""
+        report = RunReport()
+        robot, period = self.robot, self.robot.period
+        u_last = self.safe_u.copy()
+        state = None if self._tracker is None else self._tracker.zero
+        x_prev, pred, last_stamp = None, None, None
+        wall0 = time.perf_counter()
+        t0 = robot.now()
+        try:
+            for k in range(steps):
+                tick = t0 + k * period
+                start = time.perf_counter()
+                obs = robot.latest()
+                fresh = obs is not None and obs.stamp != last_stamp and robot.now() - obs.stamp <= self.max_age
+                if fresh and not (np.shape(obs.s) == (self.config.s_dim,) and np.all(np.isfinite(obs.s))):
+                    report.errors.append(f"step {k}: unusable observation {np.asarray(obs.s)!r}")
+                    fresh = False
+                extra: dict[str, Any] = {"time": tick, "stale": int(not fresh)}
+                if not fresh:  # hold the last command; the model's state waits for a real observation
+                    report.stale += 1
+                    u = u_last
+                else:
+                    last_stamp = obs.stamp
+                    s_t = np.asarray(obs.s, np.float64)
+                    p = self.p
+                    u, state, pred = self._decide(k, obs, s_t, p, state, x_prev, u_last, report)
+                    if self.detector is not None and pred is not None:
+                        d = self._score(pred, s_t, p)
+                        extra["d"] = d
+                        if d > self.detector.calibration_for(p)[1]["_all"].threshold:
+                            report.anomalies.append(k)
+                    if self.background is not None and x_prev is not None:
+                        self.background.put(x_prev)
+                        extra.update(pb_class=self.background.cls, pb_distance=self.background.distance)
+                    if p is not None:
+                        extra.update({f"pb_{i}": float(v) for i, v in enumerate(p)})
+                    x_prev = np.concatenate([s_t, u])
+                    u_last = u
+                robot.send(u)
+                elapsed = time.perf_counter() - start
+                report.step_ms.append(1e3 * elapsed)
+                overrun = elapsed > period
+                report.overruns += overrun
+                extra["overrun"] = int(overrun)
+                s_log = np.asarray(obs.s, np.float64) if obs is not None else np.full(self.config.s_dim, np.nan)
+                self.log.append(np.concatenate([s_log, u]), **extra)
+                report.steps += 1
+                if self.on_step is not None:
+                    self.on_step(k, extra)
+                if self.realtime:
+                    sleep = wall0 + (k + 1) * period - time.perf_counter()
+                    if sleep > 0:
+                        time.sleep(sleep)
+                robot.wait_until(tick + period)
+                if getattr(robot, "done", False):
+                    report.ended_by_robot = True
+                    break
+        except KeyboardInterrupt:
+            report.interrupted = True
+        finally:
+            if self.background is not None:
+                self.background.close()
+                report.errors += [f"online PB updater: {e}" for e in self.background.errors]
+            self.log.flush()
+        return report
+
+    def _score(self, pred: np.ndarray, s_t: np.ndarray, p: np.ndarray) -> float:
+        """Anomaly score of the observed `s_t` against its one-step prediction `pred` (the outputs)."""
+        idx = self.model.output_index()[self._state_cols]
+        e = (pred[self._state_cols] - s_t[idx]) / self.model.normalizer.std[idx]
+        return float(self.detector.score(e[None], p)["_all"][0])
+
+    def _decide(self, k, obs, s_t, p, state, x_prev, u_last, report):
+        """(u[t], the LSTM state after `x_prev`, the prediction of x[t]'s outputs from `x_prev`).
+
+        A failing controller or policy holds the last command; the state then advances without it.
+        """
+        u, pred, new_state = None, None, state
+        if self.controller is not None:
+            try:
+                refs = self.refs(k, obs) if self.refs is not None else None
+                cs = self.controller.step(state, s_t, p, refs=refs, x_prev=x_prev)
+                if not np.all(np.isfinite(cs.u)):
+                    raise RobotError(f"controller returned a non-finite command {cs.u}")
+                u, new_state, pred = np.asarray(cs.u, np.float64), cs.state, cs.prediction
+            except Exception as err:
+                report.errors.append(f"step {k}: controller failed ({type(err).__name__}: {err}); held last command")
+        else:
+            try:
+                u = np.asarray(self.policy(s_t, k), np.float64)
+                if u.shape != u_last.shape or not np.all(np.isfinite(u)):
+                    raise RobotError(f"policy returned {u!r}; expected {u_last.shape[0]} finite values")
+            except Exception as err:
+                report.errors.append(f"step {k}: policy failed ({type(err).__name__}: {err}); held last command")
+                u = None
+        if self._tracker is not None and (self.controller is None or u is None):
+            pred, new_state = self._tracker.advance(state, x_prev, p)
+        u = u_last if u is None else np.clip(u, self.lo, self.hi)
+        return u, new_state, pred
+
+
+class _Tracker:
+    """Keeps the LSTM state over the observed stream when no controller does it."""
+
+    def __init__(self, model):
+        import jax
+        import jax.numpy as jnp
+
+        from dpmpb import network
+
+        self.model = model
+        layout, params = model.layout, model.params
+        self.zero = network.zero_state(layout)
+        mean, std = model.normalizer.mean, model.normalizer.std
+        idx = model.output_index()
+
+        @jax.jit
+        def advance(state, x, p):
+            (y, _), state = network.step(params, layout, (x - mean) / std, p, state)
+            return y * std[idx] + mean[idx], state
+
+        self._advance = advance
+        self._jnp = jnp
+
+    def advance(self, state, x_prev, p):
+        """(prediction of the next row's outputs in data units, state after `x_prev`); (None, state) without it."""
+        if x_prev is None:
+            return None, state
+        y, state = self._advance(state, self._jnp.asarray(x_prev, self._jnp.float32), self._jnp.asarray(p))
+        return np.asarray(y, np.float64), state

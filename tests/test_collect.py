@@ -1,0 +1,100 @@
+"""Data collection: random motion inside the ranges, teaching, and the recorded dataset layout."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from dpmpb import synthetic
+from dpmpb.collect import KeyboardTeacher, collect, load_policy, random_motion
+from dpmpb.data import load_dataset
+from dpmpb.errors import ConfigError
+
+CFG = synthetic.config()
+
+
+def test_uniform_motion_covers_the_range():
+    policy = random_motion(CFG, "uniform", seed=0)
+    u = np.stack([policy(None, k) for k in range(2000)])
+    assert u.min() >= -1 and u.max() <= 1
+    assert u.min() < -0.95 and u.max() > 0.95
+    assert abs(np.corrcoef(u[:-1, 0], u[1:, 0])[0, 1]) < 0.1  # a new draw every step
+
+
+def test_random_walk_steps_are_bounded_and_it_explores():
+    policy = random_motion(CFG, "walk", step=0.05, seed=1)
+    u = np.stack([policy(None, k) for k in range(3000)])
+    assert np.all(np.abs(np.diff(u, axis=0)) <= 0.05 * 2 + 1e-12)
+    assert u.min() >= -1 and u.max() <= 1 and u.min() < -0.8 and u.max() > 0.8
+    assert np.corrcoef(u[:-1, 0], u[1:, 0])[0, 1] > 0.9
+
+
+@pytest.mark.parametrize("kind, step, match", [("brownian", 0.1, "uniform' or 'walk"), ("walk", 2.0, "--step")])
+def test_bad_motion_options(kind, step, match):
+    with pytest.raises(ConfigError, match=match):
+        random_motion(CFG, kind, step)
+
+
+def test_keyboard_teacher_reads_keys_without_waiting():
+    read, write = os.pipe()
+    teacher = KeyboardTeacher(CFG, fd=read, step=0.25)
+    np.testing.assert_array_equal(teacher(None, 0), [0, 0])  # nothing pressed: hold the middle
+    os.write(write, b"qqs")
+    np.testing.assert_allclose(teacher(None, 1), [1.0, -0.5])
+    np.testing.assert_allclose(teacher(None, 2), [1.0, -0.5])  # held
+    os.write(write, b"qq ")
+    np.testing.assert_allclose(teacher(None, 3), [0, 0])
+    os.close(write)
+    os.close(read)
+
+
+def test_teaching_policy_from_an_entry_point():
+    policy = load_policy("dpmpb.synthetic:feedback_policy", CFG)
+    assert policy is synthetic.feedback_policy
+    with pytest.raises(ConfigError, match="cannot import"):
+        load_policy("dpmpb.synthetic:nope", CFG)
+
+
+def test_collect_writes_the_dataset_layout_and_appends(tmp_path):
+    def factory(i):
+        return random_motion(CFG, "walk", 0.1, seed=i)
+
+    collect("dpmpb.synthetic:make", CFG, "m4", 2, 30, tmp_path, factory)
+    collect("dpmpb.synthetic:make", CFG, "m4", 1, 30, tmp_path, factory, seed=5)
+    ds = load_dataset(tmp_path, CFG)
+    assert [e.name for e in ds.episodes] == ["m4/ep000", "m4/ep001", "m4/ep002"]
+    assert all(e.x.shape == (30, 6) for e in ds.episodes)
+    assert not np.allclose(ds.episodes[0].x, ds.episodes[1].x)
+
+
+def test_cli_collect_on_a_builtin_robot(tmp_path):
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dpmpb",
+            "collect",
+            "--env",
+            "wheeled",
+            "--condition",
+            "corridor",
+            "--episodes",
+            "2",
+            "--steps",
+            "25",
+            "--motion",
+            "walk",
+            "-o",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    from dpmpb.tasks import task_config
+
+    ds = load_dataset(tmp_path, task_config("wheeled"))
+    assert ds.classes == ["corridor"] and len(ds.episodes) == 2 and len(ds.episodes[0]) == 25

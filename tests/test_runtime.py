@@ -1,0 +1,187 @@
+"""The run time: loop, robot contract checker, stale observations, failures held safe, nothing lost on Ctrl-C."""
+
+import numpy as np
+import pytest
+
+from dpmpb import synthetic
+from dpmpb.data import load_episode
+from dpmpb.errors import ConfigError
+from dpmpb.online import OnlinePBUpdater
+from dpmpb.runtime import EpisodeLog, GymRobot, Observation, Robot, Runner, check_robot, resolve_env
+
+CFG = synthetic.config()
+
+
+def sim_robot(condition="m1", seed=0):
+    robot = GymRobot(synthetic.make(condition), CFG)
+    robot.reset(seed=seed)
+    return robot
+
+
+def random_policy(seed=0):
+    rng = np.random.default_rng(seed)
+    return lambda s, k: rng.uniform(-1, 1, 2)
+
+
+class ListRobot(Robot):
+    """A scripted robot: observation `k` is whatever `make_obs(k)` returns (None: nothing new arrived)."""
+
+    period = 0.1
+
+    def __init__(self, make_obs):
+        self.make_obs, self.k, self.sent = make_obs, 0, []
+
+    def latest(self):
+        return self.make_obs(self.k)
+
+    def send(self, u):
+        self.sent.append(np.asarray(u))
+
+    def now(self):
+        return self.k * self.period
+
+    def wait_until(self, t):
+        self.k = round(t / self.period)
+
+
+def test_checker_accepts_a_good_robot():
+    assert check_robot(sim_robot(), CFG) == []
+
+
+def test_checker_names_a_wrong_shaped_observation():
+    robot = ListRobot(lambda k: Observation(np.zeros(3), k * 0.1))
+    problems = check_robot(robot, CFG)
+    assert len(problems) == 1 and "shape (3,)" in problems[0] and "q_0, q_1, dq_0, dq_1" in problems[0]
+
+
+def test_checker_names_a_nan_and_a_stuck_clock():
+    robot = ListRobot(lambda k: Observation(np.array([0.0, np.nan, 0.0, 0.0]), 1.0))
+    problems = check_robot(robot, CFG)
+    assert any("q_1 is nan (not finite)" in p for p in problems)
+    assert any("timestamp 1.0 does not advance" in p for p in problems)
+
+
+def test_checker_reports_a_robot_that_raises():
+    class Broken(ListRobot):
+        def send(self, u):
+            raise OSError("bus off")
+
+    problems = check_robot(Broken(lambda k: Observation(np.zeros(4), k * 0.1)), CFG)
+    assert problems == ["step 0: send()/wait_until() raised OSError: bus off"]
+
+
+def test_run_logs_every_step_in_the_standard_layout(tmp_path, syn_model):
+    log = EpisodeLog(tmp_path / "m2" / "run.parquet", CFG)
+    runner = Runner(
+        sim_robot("m2", 1), CFG, model=syn_model, policy=random_policy(), updater=OnlinePBUpdater(syn_model), log=log
+    )
+    report = runner.run(120)
+    assert report.steps == 120 and report.stale == 0 and not report.errors
+    assert runner.background.updates == 120 - 1 - 19  # inline: one update per step once n_thre rows are buffered
+    episode = load_episode(tmp_path / "m2" / "run.parquet", CFG)
+    assert episode.cls == "m2" and episode.x.shape == (120, 6)
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(tmp_path / "m2" / "run.parquet")
+    assert {"time", "stale", "overrun", "d", "pb_0", "pb_1", "pb_class"} <= set(table.column_names)
+    assert table.column("pb_class").to_pylist()[-1] == "m2"
+
+
+def test_stale_or_missing_observations_hold_the_command_and_never_block():
+    def obs(k):
+        if k < 3:
+            return None  # nothing arrived yet
+        if 10 <= k < 15:
+            return Observation(np.zeros(4), 0.9)  # the sensor stopped: the same old message
+        return Observation(np.full(4, 0.1 * k), k * 0.1)
+
+    robot = ListRobot(obs)
+    runner = Runner(robot, CFG, policy=lambda s, k: np.full(2, 0.01 * k))
+    report = runner.run(20)
+    assert report.steps == 20 and report.stale == 3 + 5
+    np.testing.assert_array_equal(robot.sent[0], [0.0, 0.0])  # safe command before the first observation
+    for k in range(10, 15):
+        np.testing.assert_array_equal(robot.sent[k], robot.sent[9])
+    np.testing.assert_allclose(robot.sent[15], [0.15, 0.15])
+
+
+def test_a_failing_controller_holds_the_last_safe_command(syn_model):
+    class Flaky:
+        def __init__(self):
+            self.calls = 0
+
+        def step(self, state, s_t, p, refs=None, x_prev=None):
+            self.calls += 1
+            if self.calls in (5, 6):
+                raise FloatingPointError("diverged")
+            from dpmpb.control import ControlStep
+
+            return ControlStep(u=np.full(2, 0.1 * self.calls), state=state, prediction=None)
+
+    robot = sim_robot()
+    sent = []
+    real_send = robot.send
+    robot.send = lambda u: (sent.append(np.asarray(u)), real_send(u))
+    report = Runner(robot, CFG, model=syn_model, controller=Flaky()).run(10)
+    assert report.steps == 10 and len([e for e in report.errors if "controller failed" in e]) == 2
+    np.testing.assert_allclose(sent[4], sent[3])
+    np.testing.assert_allclose(sent[5], sent[3])
+    np.testing.assert_allclose(sent[6], [0.7, 0.7])
+
+
+def test_an_updater_exception_keeps_the_loop_and_the_last_pb(syn_model):
+    updater = OnlinePBUpdater(syn_model)
+    calls = {"n": 0}
+    real = updater.push
+
+    def push(row, update=True):
+        calls["n"] += 1
+        if calls["n"] == 30:
+            raise RuntimeError("out of memory")
+        return real(row, update)
+
+    updater.push = push
+    runner = Runner(sim_robot(), CFG, model=syn_model, policy=random_policy(), updater=updater)
+    report = runner.run(60)
+    assert report.steps == 60 and any("online PB updater: RuntimeError: out of memory" in e for e in report.errors)
+
+
+def test_ctrl_c_loses_no_recorded_data(tmp_path):
+    robot = sim_robot()
+    real_wait = robot.wait_until
+
+    def wait_until(t):
+        if robot.now() >= 0.1 * 37 - 1e-9:
+            raise KeyboardInterrupt
+        real_wait(t)
+
+    robot.wait_until = wait_until
+    path = tmp_path / "m1" / "interrupted.csv"
+    report = Runner(robot, CFG, policy=random_policy(), log=EpisodeLog(path, CFG, flush_every=10)).run(100)
+    assert report.interrupted and report.steps == 38
+    assert load_episode(path, CFG).x.shape == (38, 6)  # the step in flight was logged before the interrupt
+
+
+def test_overruns_are_counted():
+    import time
+
+    class Fast(ListRobot):
+        period = 0.002
+
+    robot = Fast(lambda k: Observation(np.zeros(4), k * 0.002))
+
+    def slow(s, k):
+        time.sleep(0.004 if k % 2 else 0.0)
+        return np.zeros(2)
+
+    report = Runner(robot, CFG, policy=slow).run(10)
+    assert report.overruns == 5
+
+
+def test_resolve_env_forms():
+    assert resolve_env("dpmpb.synthetic:make", "m4").mass == 4.0
+    assert resolve_env("dpmpb/PointMass-v0", "m2").unwrapped.mass == 2.0
+    with pytest.raises(ConfigError, match="cannot import 'nothing'"):
+        resolve_env("dpmpb.synthetic:nothing")
+    with pytest.raises(ConfigError, match="no_such_env"):
+        resolve_env("no_such_env-v0")
