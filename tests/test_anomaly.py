@@ -18,12 +18,12 @@ def detector(syn_model):
 @pytest.fixture(scope="module")
 def normal():
     rng = np.random.default_rng(31)
-    return [(name, synthetic.rollout(mass, 300, rng)) for name, mass in synthetic.MASSES.items() for _ in range(3)]
+    return [(name, synthetic.rollout(mass, 300, rng)) for name, mass in synthetic.MASSES.items() for _ in range(5)]
 
 
 def test_training_calibrates_on_validation_episodes(syn_model, detector):
     assert "validation episodes" in syn_model.report["anomaly_calibration"]
-    assert set(detector.calibrations) == {POOLED, "m0.5", "m1", "m2", "m4"}
+    assert set(detector.calibrations) == {POOLED}  # anomaly.per_class is off by default: the paper's pooled one
     assert all(list(c) == [ALL, "q", "dq"] for c in detector.calibrations.values())
     g = detector.calibrations[POOLED][ALL]
     assert g.threshold == pytest.approx(g.d_mean + 3.0 * g.d_std)
@@ -32,7 +32,7 @@ def test_training_calibrates_on_validation_episodes(syn_model, detector):
 
 def test_false_alarms_on_held_out_normal_episodes_are_rare(syn_model, detector, normal):
     flagged = [detector.detect(x, syn_model.class_pb(name)).rate() for name, x in normal]
-    print("false-alarm rate per episode:", np.round(flagged, 4))
+    print(f"false-alarm rate {np.mean(flagged):.4f}; per episode:", np.round(flagged, 4))
     assert np.mean(flagged) <= 0.01
 
 
@@ -75,8 +75,10 @@ def test_calibration_is_stored_in_the_model_file(syn_model, detector, tmp_path, 
 
 def test_mahalanobis_distance_by_hand(syn_model, normal):
     name, x = normal[1]
-    episodes = [Episode(n, n, xx) for n, xx in normal[:4]]
-    det = AnomalyDetector.calibrate(syn_model, episodes, [syn_model.class_pb(e.cls) for e in episodes])
+    episodes = [Episode(n, n, xx) for n, xx in normal[:8]]
+    cfg = syn_model.config.anomaly.model_copy(update={"per_class": True})
+    det = AnomalyDetector.calibrate(syn_model, episodes, [syn_model.class_pb(e.cls) for e in episodes], cfg)
+    assert set(det.calibrations) == {POOLED, "m0.5", "m1"}
     e = one_step_errors(syn_model, x, syn_model.class_pb(name))[10]
     errors = [one_step_errors(syn_model, ep.x, syn_model.class_pb(ep.cls))[5:] for ep in episodes]
     own = np.concatenate([err for err, ep in zip(errors, episodes, strict=True) if ep.cls == name])

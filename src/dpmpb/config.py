@@ -186,7 +186,8 @@ class ObjectiveTerm(_Section):
     period: PositiveInt | None = None
     """Time mask: count only every `period`-th step of the horizon (shifted each control step)."""
     start: NonNegativeInt = 0
-    """First step of the horizon that the term covers."""
+    """First step of the horizon that the term covers; for `smooth`, step 0 is the change from the current value,
+    so `start: 1` is the paper's `x[3:T] - x[2:T-1]`."""
     normalized: bool = True
     """Evaluate on normalised values (the network's units); false: in the data's units."""
 

@@ -28,7 +28,7 @@ UNSEEN = {"m1.4": 1.4}
 """An intermediate mass (between m1 and m2 on a log scale) for generalisation tests."""
 SETTLE = 300
 """Unrecorded steps before an episode starts (so that it does not begin with an artificial transient)."""
-NOISE = 0.01
+NOISE = 0.03
 """Std of the measurement noise on q and dq (a real sensor is never exact; anomaly thresholds rest on it)."""
 
 
