@@ -142,6 +142,81 @@ def test_calibrate_on_given_episodes(trained, workdir):
     assert info["report"]["anomaly_calibration"].startswith("4 given episodes")
 
 
+def test_control_beats_its_baselines_and_reports_json(trained, workdir):
+    def objective(*extra):
+        out = last_json(
+            run(
+                "control",
+                "model.safetensors",
+                "--env",
+                "dpmpb/PointMass-v0",
+                "--condition",
+                "m1",
+                "--steps",
+                "60",
+                "--json",
+                *extra,
+                cwd=workdir,
+            )
+        )
+        assert set(out) >= {"steps", "objective_mean", "objective_final", "overruns", "ms_per_step"}
+        assert out["steps"] == 60 and out["errors"] == 0
+        return out["objective_mean"]
+
+    controlled = objective("--pb", "m1", "--log", "ctl.csv")
+    assert controlled < objective("--baseline", "zero") and controlled < objective("--baseline", "random")
+    assert len((workdir / "ctl.csv").read_text().splitlines()) == 61
+    adapted = last_json(
+        run(
+            "control",
+            "model.safetensors",
+            "--env",
+            "dpmpb.synthetic:make",
+            "--condition",
+            "m4",
+            "--adapt",
+            "--steps",
+            "40",
+            "--json",
+            cwd=workdir,
+        )
+    )
+    assert adapted["pb_class"] in trained["classes"]
+
+
+def test_control_with_an_objective_file_and_env_config(trained, workdir):
+    (workdir / "obj.yaml").write_text("objective:\n  - {term: target, signal: q, ref: [0.0, 0.3]}\n")
+    (workdir / "env.yaml").write_text("observation: {q: [0, 1], dq: [2, 3]}\naction: {tau: [0, 1]}\n")
+    out = last_json(
+        run(
+            "control",
+            "model.safetensors",
+            "--env",
+            "dpmpb/PointMass-v0",
+            "--objective",
+            "obj.yaml",
+            "--env-config",
+            "env.yaml",
+            "--steps",
+            "30",
+            "--json",
+            cwd=workdir,
+        )
+    )
+    assert out["steps"] == 30
+    bad = run(
+        "control",
+        "model.safetensors",
+        "--env",
+        "dpmpb/PointMass-v0",
+        "--objective",
+        "env.yaml",
+        cwd=workdir,
+        check=False,
+    )
+    assert bad.returncode == 2 and "expected a list of objective terms" in bad.stderr
+
+
 @pytest.mark.parametrize(
     "args, expected",
     [
@@ -155,6 +230,10 @@ def test_calibrate_on_given_episodes(trained, workdir):
         (["detect", "model.safetensors", "data/m1/ep00.csv", "--pb", "heavy"], "unknown class 'heavy'"),
         (["fit-pb", "model.safetensors", "data/m1/ep00.csv", "--add-class", "a/b"], "--add-class 'a/b'"),
         (["adapt", "model.safetensors", "config.yaml"], "unsupported episode format '.yaml'"),
+        (["control", "model.safetensors", "--env", "nosuch:make"], "cannot import 'make' from 'nosuch'"),
+        (["control", "model.safetensors", "--env", "dpmpb/PointMass-v0", "--pb", "m1", "--adapt"], "exclude"),
+        (["control", "model.safetensors", "--env", "dpmpb/PointMass-v0", "--ref", "q=1,2,3"], "has 2 dimensions"),
+        (["collect", "--env", "mystery", "-o", "x"], "not a built-in robot"),
     ],
 )
 def test_bad_input_gives_one_clear_line(trained, workdir, args, expected):

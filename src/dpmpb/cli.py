@@ -10,6 +10,9 @@
     dpmpb detect MODEL EPISODE           anomaly scores of an episode
     dpmpb calibrate MODEL EPISODE...     recalibrate the anomaly detector on normal episodes
     dpmpb collect --env ROBOT -o DATA    record episodes by random motion or teaching
+    dpmpb control MODEL --env ROBOT      closed-loop control with the model (or a --baseline)
+    dpmpb experiment TASK [--quick]      one of the paper's experiments on a simulated robot
+    dpmpb demo                           the whole method on the simulated hand (the main job)
 
 Every command that takes `--json` prints one JSON object as its last line of stdout (human output then goes to
 stderr). Bad input ends with `error: ...` naming the file, field or argument, and exit status 2.
@@ -470,45 +473,38 @@ def calibrate(
     )
 
 
-def _env_and_config(entry: str, config_path: Path | None, env_config: Path | None = None):
-    """(Gymnasium entry, config): a built-in task name or id brings its ready config; else `--config` is needed."""
+def _entry(env: str) -> str:
+    """A built-in robot's short name (hand, wheeled, balance) -> its entry point; anything else as given."""
+    from dpmpb.tasks import TASKS
+
+    return f"dpmpb.tasks.{env}:make" if env in TASKS else env
+
+
+def _builtin_config(entry: str):
+    """The ready config of a built-in robot's entry point or Gymnasium id, else None."""
     from dpmpb import synthetic as syn
-    from dpmpb.config import load_config
-    from dpmpb.tasks import GYM_IDS, TASKS, task_config
+    from dpmpb.tasks import GYM_IDS, task_config
 
-    builtin = {f"dpmpb.tasks.{t}:make": t for t in TASKS} | {
-        k: v.split(".")[-1].split(":")[0] for k, v in GYM_IDS.items()
-    }
-    task = entry if entry in TASKS else builtin.get(entry)
-    if entry in TASKS:
-        entry = f"dpmpb.tasks.{entry}:make"
-    if config_path is not None:
-        cfg = load_config(config_path)
-    elif task in TASKS:
-        cfg = task_config(task)
-    elif task == "synthetic" or entry == "dpmpb.synthetic:make":
-        cfg = syn.config()
-    else:
-        raise DpmpbError(f"--env {entry!r} is not a built-in robot: give its --config (signals and env section)")
-    if env_config is not None:
-        import yaml
+    entry = GYM_IDS.get(entry, entry)
+    if entry == "dpmpb.synthetic:make":
+        return syn.config()
+    if entry.startswith("dpmpb.tasks.") and entry.endswith(":make"):
+        return task_config(entry.removeprefix("dpmpb.tasks.").removesuffix(":make"))
+    return None
 
-        from dpmpb.config import EnvConfig, format_validation_error
 
-        raw = yaml.safe_load(env_config.read_text()) if env_config.is_file() else None
-        if not isinstance(raw, dict):
-            raise DpmpbError(f"{env_config}: not a YAML mapping (or not found); expected observation: and action:")
-        raw = raw.get("env", raw)
-        try:
-            cfg.env = EnvConfig.model_validate(raw)
-        except Exception as err:
-            from pydantic import ValidationError
+def _with_env_section(config, path: Path):
+    """`config` with its env section replaced by the one in the YAML file `path` (validated against the signals)."""
+    import yaml
 
-            if isinstance(err, ValidationError):
-                raise DpmpbError(format_validation_error(err, raw, str(env_config))) from None
-            raise DpmpbError(f"{env_config}: {err}") from None
-        cfg = type(cfg).model_validate(cfg.model_dump())
-    return entry, cfg
+    from dpmpb.config import config_from_dict
+
+    raw = yaml.safe_load(path.read_text()) if path.is_file() else None
+    if not isinstance(raw, dict):
+        raise DpmpbError(
+            f"{path}: not found or not a YAML mapping; expected observation: and action: (or env: {{...}})"
+        )
+    return config_from_dict(config.model_dump(mode="json") | {"env": raw.get("env", raw)}, str(path))
 
 
 @app.command()
@@ -536,7 +532,12 @@ def collect(
 
     if condition is not None and not CLASS_NAME.match(condition):
         raise DpmpbError(f"--condition {condition!r}: a condition name must match {CLASS_NAME.pattern}")
-    entry, cfg = _env_and_config(env, config)
+    from dpmpb.config import load_config
+
+    entry = _entry(env)
+    cfg = load_config(config) if config is not None else _builtin_config(entry)
+    if cfg is None:
+        raise DpmpbError(f"--env {env!r} is not a built-in robot: give its --config (signals and env section)")
     rep = Reporter.terminal()
     if teach == "keyboard":
         with KeyboardTeacher(cfg, step=step) as teacher:
@@ -551,6 +552,195 @@ def collect(
         results = run_collect(entry, cfg, condition, episodes, steps, output, factory, seed, realtime, rep)
     for path, report in results:
         rep.info(f"{path}: {report.steps} steps" + (" (interrupted)" if report.interrupted else ""))
+
+
+def _parse_refs(items: list[str] | None, config) -> dict[str, np.ndarray]:
+    """`--ref SIGNAL=v1,v2,...` -> {signal: values}."""
+    refs = {}
+    for item in items or []:
+        name, sep, values = item.partition("=")
+        if not sep:
+            raise DpmpbError(f"--ref {item!r}: write SIGNAL=v1,v2,... (e.g. --ref w=-0.2,0)")
+        sig = config.signal(name.strip())
+        try:
+            vals = np.asarray([float(v) for v in values.split(",")])
+        except ValueError:
+            raise DpmpbError(f"--ref {item!r}: the values must be numbers separated by commas") from None
+        if len(vals) not in (1, sig.dim):
+            raise DpmpbError(f"--ref {item!r}: signal {sig.name!r} has {sig.dim} dimensions, got {len(vals)} values")
+        refs[sig.name] = np.broadcast_to(vals, (sig.dim,)).copy()
+    return refs
+
+
+def _objective_terms(path: Path, config) -> list:
+    """Objective terms from a YAML file: a list of terms, or a mapping with `objective:` (or `control.objective`)."""
+    import yaml
+    from pydantic import TypeAdapter, ValidationError
+
+    from dpmpb.config import ObjectiveTerm, format_validation_error
+
+    if not path.is_file():
+        raise DpmpbError(f"{path}: objective file not found")
+    raw = yaml.safe_load(path.read_text())
+    if isinstance(raw, dict):
+        raw = raw.get("control", raw).get("objective", raw.get("objective"))
+    if not isinstance(raw, list):
+        raise DpmpbError(f"{path}: expected a list of objective terms (or objective: [...])")
+    try:
+        terms = TypeAdapter(list[ObjectiveTerm]).validate_python(raw)
+    except ValidationError as err:
+        raise DpmpbError(format_validation_error(err, raw, str(path))) from None
+    names = {s.name for s in config.signals}
+    for i, t in enumerate(terms):
+        if t.signal not in names:
+            raise DpmpbError(f"{path}: objective[{i}]: unknown signal {t.signal!r}; signals are {', '.join(names)}")
+    return terms
+
+
+@app.command()
+def control(
+    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
+    env: Annotated[str, typer.Option("--env", help="Robot: hand|wheeled|balance, a Gymnasium id or pkg.mod:fn.")],
+    condition: Annotated[str | None, typer.Option(help="Condition passed to the environment.")] = None,
+    pb: Annotated[str | None, typer.Option(help="Hold this PB: a class name, 'mean' or 'current'.")] = None,
+    adapt: Annotated[bool, typer.Option("--adapt", help="Run the Online PB Updater beside the controller.")] = False,
+    steps: Annotated[int, typer.Option(help="Control steps.", min=1)] = 100,
+    seed: Annotated[int, typer.Option(help="Seed of the environment (and of --baseline random).")] = 0,
+    log: Annotated[Path | None, typer.Option(help="Log every step to this episode file (.csv/.parquet).")] = None,
+    env_config: Annotated[
+        Path | None, typer.Option("--env-config", help="YAML with the env section (observation/action mapping).")
+    ] = None,
+    objective: Annotated[Path | None, typer.Option(help="YAML objective replacing the config's.")] = None,
+    ref: Annotated[
+        list[str] | None,
+        typer.Option(help="Reference of a target term: SIGNAL=v1,v2,... (default: first observation)."),
+    ] = None,
+    baseline: Annotated[str | None, typer.Option(help="Instead of the controller: 'zero' or 'random' input.")] = None,
+    realtime: Annotated[bool, typer.Option(help="Run at the control period in wall-clock time.")] = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Closed-loop control of a Gymnasium robot with the model (STM: learned MPC, CTM: forward propagation)."""
+    from dpmpb.collect import control_bounds
+    from dpmpb.control import Controller
+    from dpmpb.modelfile import load_model
+    from dpmpb.online import OnlinePBUpdater
+    from dpmpb.runtime import EpisodeLog, GymRobot, Runner, observed_costs, resolve_env
+
+    if pb is not None and adapt:
+        raise DpmpbError("--pb and --adapt exclude each other: hold a PB, or adapt it online")
+    if baseline not in (None, "zero", "random"):
+        raise DpmpbError(f"--baseline must be 'zero' or 'random', got {baseline!r}")
+    model = load_model(model_path)
+    if env_config is not None:
+        model.config = _with_env_section(model.config, env_config)
+    entry = _entry(env)
+    terms = _objective_terms(objective, model.config) if objective is not None else model.config.control.objective
+    control_cfg = model.config.control.model_copy(update={"objective": terms})
+    robot = GymRobot(resolve_env(entry, condition), model.config)
+    first = robot.reset(seed=seed)
+    sl = model.config.slices()
+    given = _parse_refs(ref, model.config)
+    refs = {
+        t.signal: given.get(
+            t.signal,
+            first.s[sl[t.signal]] if t.signal in sl and model.config.signal(t.signal).kind == "state" else None,
+        )
+        for t in terms
+        if t.term == "target" and t.ref is None
+    }
+    refs = {k: v for k, v in refs.items() if v is not None}
+    controller = policy = None
+    if baseline is None:
+        controller = Controller(model, control_cfg)
+        controller.step(None, first.s, refs=refs or None)  # compile now, not inside the first control period
+        controller.reset()
+    else:
+        lo, hi = control_bounds(model.config)
+        rng = np.random.default_rng(seed)
+        zero = np.clip(np.zeros_like(lo), lo, hi)
+        policy = (lambda s, k: zero) if baseline == "zero" else (lambda s, k: rng.uniform(lo, hi))
+    p = None if pb in (None, "current") or adapt else model.initial_pb(pb)
+    rep = _reporter(as_json)
+    with rep.steps(f"controlling {entry} ({condition or 'default'})", steps) as advance:
+        runner = Runner(
+            robot,
+            model.config,
+            model=model,
+            controller=controller,
+            policy=policy,
+            updater=OnlinePBUpdater(model) if adapt else None,
+            p=p,
+            refs=(lambda k, obs: refs) if refs else None,
+            log=EpisodeLog(log, model.config) if log else EpisodeLog(None, model.config),
+            realtime=realtime,
+            on_step=lambda k, extra: advance(),
+        )
+        report = runner.run(steps)
+    robot.close()
+    x = np.stack(runner.log.rows)
+    costs = observed_costs(model, terms, x, refs) if len(x) > 2 else np.zeros(1)
+    for err in report.errors[:5]:
+        rep.warn(err)
+    out = {
+        "steps": report.steps,
+        "objective_mean": float(costs.mean()),
+        "objective_final": float(costs[-1]),
+        "overruns": report.overruns,
+        "ms_per_step": report.ms_per_step,
+        "stale": report.stale,
+        "anomalies": len(report.anomalies),
+        "errors": len(report.errors),
+    }
+    if adapt and runner.background is not None:
+        out.update(pb_class=runner.background.cls, pb=_floats(runner.background.p))
+    if as_json:
+        _emit(out)
+    else:
+        rep.info("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in out.items()))
+
+
+def _run_experiment(task: str, output: Path, quick: bool, seed: int, as_json: bool) -> dict:
+    from rich.table import Table
+
+    from dpmpb.experiments import run_experiment
+
+    rep = _reporter(as_json)
+    results, problems = run_experiment(task, output, quick=quick, seed=seed, reporter=rep)
+    t = Table(title=f"{task} experiment: {output / 'report.md'}")
+    t.add_column("figure")
+    t.add_column("value", justify="right")
+    for k, v in results.items():
+        if isinstance(v, int | float | str | bool) and k not in ("quick",):
+            t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+    rep.table(t)
+    for problem in problems:
+        rep.warn(f"ordering did not hold: {problem}")
+    rep.info(f"report: {output / 'report.md'}, figures: {output / 'results.json'}")
+    if as_json:
+        _emit({k: v for k, v in results.items() if not isinstance(v, list | dict)} | {"orderings_failed": problems})
+    return results
+
+
+@app.command()
+def experiment(
+    task: Annotated[str, typer.Argument(help="hand, wheeled or balance.")],
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="Folder (default: runs/<task>).")] = None,
+    quick: Annotated[bool, typer.Option(help="The small version (what CI runs).")] = False,
+    seed: Annotated[int, typer.Option(help="Seed of every random choice.")] = 0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Run one of the paper's experiments end to end on its simulated robot: report.md, PNGs, results.json."""
+    _run_experiment(task, output or Path("runs") / task, quick, seed, as_json)
+
+
+@app.command()
+def demo(
+    output: Annotated[Path, typer.Option("-o", "--output", help="Folder for the report.")] = Path("runs/demo"),
+    quick: Annotated[bool, typer.Option(help="The small version.")] = False,
+    seed: Annotated[int, typer.Option(help="Seed of every random choice.")] = 0,
+) -> None:
+    """The whole method on the simulated flexible hand (= `dpmpb experiment hand`), with a summary at the end."""
+    _run_experiment("hand", output, quick, seed, False)
 
 
 @app.command()

@@ -543,3 +543,30 @@ class _Tracker:
             return None, state
         y, state = self._advance(state, self._jnp.asarray(x_prev, self._jnp.float32), self._jnp.asarray(p))
         return np.asarray(y, np.float64), state
+
+
+def observed_costs(model, terms, x: np.ndarray, refs: dict | None = None) -> np.ndarray:
+    """The objective of `terms` evaluated on the observed (not predicted) steps of `x` `(T, S + U)`, `(T - 2,)`.
+
+    Entry `t - 2` scores `s[t]` and `u[t-1]` as a one-step horizon after row `t - 1`. Variance terms have no observed
+    counterpart and are left out.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from dpmpb.objectives import Rollout, objective_from_terms
+
+    config = model.config
+    terms = [t for t in terms if t.term != "variance"]
+    objective = objective_from_terms(terms, config, model.outputs, model.normalizer, horizon=1, where="objective")
+    z = model.normalizer.encode(np.asarray(x, np.float64))
+    s, u = z[:, : config.s_dim], z[:, config.s_dim :]
+    given = objective.refs(refs)
+
+    def one(t):
+        rollout = Rollout(
+            s=jax.lax.dynamic_slice_in_dim(s, t - 1, 2), u=jax.lax.dynamic_slice_in_dim(u, t - 2, 2), var=None, t=t
+        )
+        return objective(rollout, given)
+
+    return np.asarray(jax.vmap(one)(jnp.arange(2, len(x))))

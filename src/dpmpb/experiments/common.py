@@ -1,0 +1,212 @@
+"""What every experiment does: collect data under conditions, train, look at PB space, adapt online, write a report.
+
+An `Experiment` holds the output folder, the figures (`results.json`), the PNGs and the text of `report.md`; the
+helpers here are the steps the paper's experiments share, each built on the library's public parts (collect,
+train, OnlinePBUpdater, AnomalyDetector, Controller, runtime).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dpmpb import pbspace
+from dpmpb.collect import collect, random_motion
+from dpmpb.config import Config
+from dpmpb.data import Dataset, load_dataset
+from dpmpb.fileio import atomic_write_text
+from dpmpb.model import Model
+from dpmpb.modelfile import save_model
+from dpmpb.online import OnlinePBUpdater, steps_to_recognize
+from dpmpb.plots import plot_pb
+from dpmpb.progress import Reporter
+from dpmpb.trainer import train
+
+
+@dataclass
+class Experiment:
+    """One run of a task's experiment: where it writes and what it found."""
+
+    task: str
+    out: Path
+    quick: bool = False
+    seed: int = 0
+    reporter: Reporter = field(default_factory=Reporter.quiet)
+    results: dict[str, Any] = field(default_factory=dict)
+    sections: list[str] = field(default_factory=list)
+    started: float = field(default_factory=time.perf_counter)
+
+    def __post_init__(self) -> None:
+        self.out = Path(self.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+
+    @property
+    def data(self) -> Path:
+        """The experiment's dataset folder."""
+        return self.out / "data"
+
+    def record(self, **figures: Any) -> None:
+        """Add figures to `results.json`."""
+        self.results.update(figures)
+
+    def text(self, markdown: str) -> None:
+        """Add a paragraph to `report.md`."""
+        self.sections.append(markdown.strip())
+
+    def figure(self, path: Path, caption: str) -> None:
+        """Add a PNG (already written under `out`) to `report.md`."""
+        self.sections.append(f"![{caption}]({path.relative_to(self.out).as_posix()})\n\n*{caption}*")
+
+    def step(self, message: str) -> None:
+        """Say what the experiment is doing now."""
+        self.reporter.info(f"[bold]{self.task}[/bold] ({time.perf_counter() - self.started:5.0f} s): {message}")
+
+    def write(self, title: str, headline: Sequence[tuple[str, str, str]]) -> None:
+        """Write `report.md` and `results.json`.
+
+        `headline`: (figure, value, the paper's) rows of the table at the top of the report.
+        """
+        self.results["seconds"] = round(time.perf_counter() - self.started, 1)
+        self.results["quick"] = self.quick
+        rows = "\n".join(f"| {a} | {b} | {c} |" for a, b, c in headline)
+        text = (
+            f"# {title}\n\n"
+            f"{'Quick run (CI size). ' if self.quick else ''}Every figure is also in `results.json`; "
+            f"the run took {self.results['seconds']:.0f} s.\n\n"
+            f"| figure | this run | the paper |\n|---|---|---|\n{rows}\n\n" + "\n\n".join(self.sections) + "\n"
+        )
+        atomic_write_text(self.out / "report.md", text)
+        self.write_results()
+
+    def write_results(self) -> None:
+        """Write `results.json` (atomically)."""
+        atomic_write_text(self.out / "results.json", json.dumps(self.results, indent=2, default=_jsonable) + "\n")
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    raise TypeError(type(v).__name__)
+
+
+def collect_conditions(
+    exp: Experiment,
+    entry: str,
+    config: Config,
+    conditions: Sequence[str],
+    episodes: int,
+    steps: int,
+    root: Path | None = None,
+    motion: str = "uniform",
+    step: float = 0.1,
+    seed_offset: int = 0,
+    reset_options: dict | None = None,
+) -> Dataset:
+    """Random-motion episodes of every condition into `root` (default: the experiment's data folder)."""
+    root = root or exp.data
+    for j, cond in enumerate(conditions):
+        base = exp.seed * 100_000 + seed_offset + 1000 * j
+
+        def factory(i: int, base: int = base) -> Callable:
+            return random_motion(config, motion, step, seed=base + i)
+
+        collect(entry, config, cond, episodes, steps, root, factory, seed=base, reset_options=reset_options)
+    return load_dataset(root, config)
+
+
+def train_and_map(exp: Experiment, dataset: Dataset, config: Config) -> Model:
+    """Train on `dataset`, save `model.safetensors`, draw `pb.png`; records structure, L_n, losses, PB grouping."""
+    model = train(dataset, config, exp.reporter)
+    save_model(model, exp.out / "model.safetensors")
+    r = model.report
+    exp.record(
+        structure=model.structure,
+        losses=model.losses,
+        outputs=model.outputs,
+        final_loss=r["final_loss"],
+        val_loss=r.get("val_loss"),
+        no_change_loss=r.get("no_change_loss"),
+        pb_consistency=r["pb_consistency"],
+        train_episodes=len(model.episodes),
+        train_steps=int(sum(len(e) for e in dataset.episodes)),
+    )
+    return model
+
+
+def stream(model: Model, x: np.ndarray, p0: np.ndarray | str | None = None) -> list:
+    """Push an episode through a fresh Online PB Updater; the step results."""
+    return list(OnlinePBUpdater(model, p0=p0).stream(x))
+
+
+def online_recognition(
+    exp: Experiment, model: Model, episodes: Dataset, label: str = "online"
+) -> tuple[dict[str, Any], list[tuple[str, np.ndarray]]]:
+    """Stream each held-out episode through the updater; (figures, PB trajectories for the map)."""
+    per, trajectories = [], []
+    for ep in episodes.episodes:
+        results = stream(model, ep.x)
+        classes = [r.cls for r in results]
+        per.append(
+            {
+                "episode": ep.name,
+                "true": ep.cls,
+                "recognised": classes[-1],
+                "steps_to_recognise": steps_to_recognize(classes, ep.cls),
+                "distance": results[-1].distance,
+            }
+        )
+        trajectories.append((ep.cls, np.stack([r.p for r in results])))
+    settled = [r["steps_to_recognise"] for r in per if r["steps_to_recognise"] is not None]
+    figures = {
+        f"{label}_accuracy": float(np.mean([r["recognised"] == r["true"] for r in per])),
+        f"{label}_steps_to_recognise_mean": float(np.mean(settled)) if settled else None,
+        f"{label}_per_episode": per,
+    }
+    return figures, trajectories
+
+
+def pb_map(
+    exp: Experiment,
+    model: Model,
+    name: str,
+    trajectories: Sequence[tuple[str, np.ndarray]] = (),
+    points: Sequence[tuple[str, np.ndarray]] = (),
+    title: str = "",
+) -> Path:
+    """Draw the PB map (with online trajectories and extra points) to `<name>.png` and add it to the report."""
+    path = plot_pb(
+        model.pb,
+        model.episode_classes,
+        exp.out / f"{name}.png",
+        model.episodes,
+        trajectories,
+        points,
+        title=title or f"{exp.task}: parametric bias",
+    )
+    exp.figure(path, title or "PB map")
+    return path
+
+
+def between_neighbours(model: Model, p: np.ndarray, a: str, b: str) -> dict[str, Any]:
+    """Where `p` lies between classes `a` (0) and `b` (1), and its nearest class."""
+    t = pbspace.between(p, model.class_pb(a), model.class_pb(b))
+    near, dist = model.recognize(p)
+    return {"t": t, "nearest": near, "distance": dist, "pb": np.asarray(p).tolist()}
+
+
+def fmt(v: Any, digits: int = 3) -> str:
+    """A figure for the report table."""
+    if v is None:
+        return "n/a"
+    if isinstance(v, float | np.floating):
+        return f"{v:.{digits}f}"
+    return str(v)
+
