@@ -40,6 +40,9 @@ app = typer.Typer(
 )
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object as the last line of stdout.")]
+ModelArg = Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")]
+StreamArg = Annotated[Path, typer.Argument(help="Episode file streamed step by step.")]
+InitOpt = Annotated[str | None, typer.Option(help="Initial p: 'mean', 'zeros' or a class (default: online.init).")]
 
 
 def _reporter(as_json: bool, quiet: bool = False) -> Reporter:
@@ -113,7 +116,7 @@ def train(
 
 @app.command()
 def inspect(
-    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
+    model_path: ModelArg,
     as_json: JsonOpt = False,
 ) -> None:
     """Show what a model file holds: structure, signals, classes, PB table, losses."""
@@ -176,7 +179,7 @@ def inspect(
 
 @app.command()
 def simulate(
-    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
+    model_path: ModelArg,
     episode: Annotated[Path, typer.Argument(help="Episode file (.csv, .parquet, .npz).")],
     output: Annotated[
         Path | None, typer.Option("-o", "--output", help="CSV to write (default: ./<episode>.sim.csv).")
@@ -223,7 +226,7 @@ def _plot_pb(model, path: Path, trajectories=(), points=()) -> None:
 
 @app.command("plot-pb")
 def plot_pb_cmd(
-    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
+    model_path: ModelArg,
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")] = Path("pb.png"),
     traj: Annotated[
         list[Path] | None, typer.Option("--traj", help="PB trajectory CSV from `adapt -o` (repeatable).")
@@ -289,13 +292,11 @@ def _stream(model, episode, init: str | None, rep: Reporter, live: bool):
 
 @app.command()
 def adapt(
-    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
-    episode: Annotated[Path, typer.Argument(help="Episode file streamed step by step.")],
+    model_path: ModelArg,
+    episode: StreamArg,
     output: Annotated[Path | None, typer.Option("-o", "--output", help="Write the PB trajectory CSV here.")] = None,
     save: Annotated[bool, typer.Option("--save", help="Write the final p into the model file.")] = False,
-    init: Annotated[
-        str | None, typer.Option(help="Initial p: 'mean', 'zeros' or a class (default: online.init).")
-    ] = None,
+    init: InitOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Stream an episode through the Online PB Updater: PB, nearest class and prediction error as it adapts."""
@@ -333,11 +334,9 @@ def _recognition(results) -> dict[str, Any]:
 
 @app.command()
 def recognize(
-    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
-    episode: Annotated[Path, typer.Argument(help="Episode file streamed step by step.")],
-    init: Annotated[
-        str | None, typer.Option(help="Initial p: 'mean', 'zeros' or a class (default: online.init).")
-    ] = None,
+    model_path: ModelArg,
+    episode: StreamArg,
+    init: InitOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Recognise the condition of an episode: the nearest trained class of the online-updated PB."""
@@ -360,7 +359,7 @@ def recognize(
 
 @app.command("fit-pb")
 def fit_pb_cmd(
-    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
+    model_path: ModelArg,
     episodes: Annotated[list[Path], typer.Argument(help="Episode files or folders of one new condition.")],
     add_class: Annotated[
         str | None, typer.Option("--add-class", help="Add the fitted p to the model's table as this class.")
@@ -450,7 +449,7 @@ def detect(
 
 @app.command()
 def calibrate(
-    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
+    model_path: ModelArg,
     episodes: Annotated[list[Path], typer.Argument(help="Normal episodes (files or folders).")],
     sigma: Annotated[float | None, typer.Option(help="Threshold = mean + sigma std of d.", min=0.0)] = None,
 ) -> None:
@@ -599,7 +598,7 @@ def _objective_terms(path: Path, config) -> list:
 
 @app.command()
 def control(
-    model_path: Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")],
+    model_path: ModelArg,
     env: Annotated[str, typer.Option("--env", help="Robot: hand|wheeled|balance, a Gymnasium id or pkg.mod:fn.")],
     condition: Annotated[str | None, typer.Option(help="Condition passed to the environment.")] = None,
     pb: Annotated[str | None, typer.Option(help="Hold this PB: a class name, 'mean' or 'current'.")] = None,
