@@ -763,8 +763,23 @@ def synthetic(
     Reporter.terminal().info(f"wrote {len(syn.MASSES) * episodes} episodes to {output}")
 
 
+def _compile_cache() -> None:
+    """Keep compiled programs between runs (~/.cache/dpmpb/jax), so that a command does not recompile.
+
+    JAX_COMPILATION_CACHE_DIR chooses another folder, DPMPB_NO_COMPILE_CACHE=1 turns it off.
+    """
+    import os
+
+    if os.environ.get("DPMPB_NO_COMPILE_CACHE") == "1":
+        return
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(base / "dpmpb" / "jax"))
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+
+
 def main() -> None:
     """Entry point: run the app, turning user errors into one clean message and exit status 2."""
+    _compile_cache()
     try:
         app()
     except DpmpbError as err:
