@@ -19,15 +19,15 @@ import time
 
 sys.path.insert(0, os.path.dirname(__file__))
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-from presets import preset_model  # noqa: E402
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-from dpmpb import network  # noqa: E402
-from dpmpb.anomaly import AnomalyDetector  # noqa: E402
-from dpmpb.data import Episode  # noqa: E402
-from dpmpb.online import OnlinePBUpdater  # noqa: E402
+from dpmpb import network
+from dpmpb.anomaly import AnomalyDetector
+from dpmpb.data import Episode
+from dpmpb.online import OnlinePBUpdater
+from presets import preset_model
 
 
 def median_ms(fn, steps: int) -> float:
@@ -66,8 +66,19 @@ def main() -> None:
         return detector.score(e)
 
     score_ms = median_ms(score, args.steps)
-    print(json.dumps({"preset": "light", "online_update_ms": round(update_ms, 3), "anomaly_score_ms": round(score_ms, 3),
-                      "n_max": 200, "batch": 32, "epochs": 3, "device": jax.devices()[0].platform}))
+    print(
+        json.dumps(
+            {
+                "preset": "light",
+                "online_update_ms": round(update_ms, 3),
+                "anomaly_score_ms": round(score_ms, 3),
+                "n_max": 200,
+                "batch": 32,
+                "epochs": 3,
+                "device": jax.devices()[0].platform,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

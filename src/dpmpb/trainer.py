@@ -282,8 +282,10 @@ def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) ->
         sel = fit(x, lengths, config, full, cfg.select_epochs or cfg.epochs, reporter, "structure selection", val)
         losses = signal_losses(config, full, sel.mse_dims)
         if val is None:
-            reporter.warn("no validation episodes: L_n is measured on the training episodes, which can hide that a "
-                          "control input is unpredictable; keep train.val_fraction > 0 and 2+ episodes per class")
+            reporter.warn(
+                "no validation episodes: L_n is measured on the training episodes, which can hide that a "
+                "control input is unpredictable; keep train.val_fraction > 0 and 2+ episodes per class"
+            )
         kept = [n for n in states + controls if losses[n] < cfg.l_thre]
         if not any(n in states for n in kept):
             raise DpmpbError(

@@ -209,4 +209,3 @@ def fmt(v: Any, digits: int = 3) -> str:
     if isinstance(v, float | np.floating):
         return f"{v:.{digits}f}"
     return str(v)
-
