@@ -27,10 +27,10 @@ online:
   n_max: 300                                 # the paper adapted on about 280 steps
 
 control:
-  horizon: 10                                # 2 s: more than one sway period (about 1.1 s)
+  horizon: 15                                # 3 s: between two and three sway periods (about 1.2 s)
   n_batch: 5
-  n_epoch: 5
-  gamma_max: 0.3
+  n_epoch: 10
+  gamma_max: 1.0
   normalize_grad: false
   # The paper's eq. (balance-loss): ||z - z_ref|| + w1 ||f[3:T] - f[2:T-1]|| + w2 ||l[3:T] - l[2:T-1]|| + w3 ||u||.
   objective:

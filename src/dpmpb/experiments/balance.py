@@ -1,0 +1,413 @@
+"""The balance experiment (the paper's "Balance Control of a Musculoskeletal Humanoid Considering Change in Shoes").
+
+1. Random motion of the eight ankle muscles in the nine postures (spine pitch x ankle offset, hard soles); train
+   with structure selection (the paper: l_ref is unpredictable, L_4 = 0.296 > L_thre = 0.2, so STM).
+2. The PB map: is it organised along the two posture axes? A linear map from p_k recovers spine pitch and ankle
+   offset (R^2 per axis, in-sample and for a posture left out of the fit) against the same map with shuffled
+   labels; silhouette and leave-one-out accuracy by posture.
+3. Online recognition: a new episode of every posture streams through the Online PB Updater from the mean PB.
+4. Push recovery: a 0.2 s forward push on the waist, then 30 steps (6 s) scored by the paper's
+   E_z = sum_t |z_x[t] - z_x_ref|, for the same seeded pushes with no control, with the DPMPB controller (p after the
+   online update in that posture, the paper's protocol; also the class centroid, and a wrong posture's p), and with
+   the PD baseline: the paper's gains, the best gains of conventional sign (kp, kd >= 0) and the best gains of the
+   robot's full grid `tune_pd` (both signs), each tuned per posture on other seeds.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from dpmpb.control import Controller
+from dpmpb.experiments.common import (
+    Experiment,
+    between_neighbours,
+    collect_conditions,
+    fmt,
+    online_recognition,
+    pb_map,
+    train_and_map,
+)
+from dpmpb.model import Model
+from dpmpb.online import fit_pb
+from dpmpb.plots import plot_series
+from dpmpb.tasks import balance, task_config
+
+ENTRY = "dpmpb.tasks.balance:make"
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """How much of everything a run does."""
+
+    episodes: int
+    steps: int
+    epochs: int
+    select_epochs: int
+    online_steps: int
+    push_conditions: tuple[str, ...]
+    trials: int
+    """Seeded pushes per posture and method."""
+
+
+FULL = Sizes(4, 300, 300, 60, 300, ("sp0_ao0", "sp+5_ao-5", "sp-5_ao+5", "sp+5_ao+5"), 5)
+QUICK = Sizes(3, 160, 50, 30, 160, ("sp0_ao0",), 3)
+
+WARMUP = 10
+"""Rows of standing at rest fed to the LSTM before the push (2 s; the trainer's burn-in is 5 steps)."""
+PUSH_STEPS = 30
+"""Steps scored from the start of the push (the paper's 6 s at 5 Hz)."""
+TUNE_SEEDS = (0, 1, 2)
+"""Pushes the PD gains are tuned on; the comparison uses other seeds (EVAL_SEED + i)."""
+EVAL_SEED = 1000
+PAPER_PD = (0.03, 0.1)
+"""The paper's PD gains (kp, kd)."""
+CONVENTIONAL_KP = (0.0, 0.03, 0.1, 0.2, 0.3, 0.4, 0.6, 0.8)
+CONVENTIONAL_KD = (0.0, 0.03, 0.1, 0.2, 0.4)
+"""A PD of the usual signs: both gains move the ZMP towards its reference (the paper's (0.03, 0.1) among them)."""
+SHUFFLES = 500
+"""Label permutations for the chance level of the PB-to-posture map."""
+
+
+# -- PB organisation along the posture axes ------------------------------------------------------------------
+def posture_of(name: str) -> np.ndarray:
+    """(spine pitch, ankle offset) in degrees of a condition name."""
+    c = balance.Condition.parse(name)
+    return np.array([c.spine_pitch, c.ankle_offset])
+
+
+def _affine(x_fit: np.ndarray, y_fit: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Predictions at `x` of the least-squares affine map from `x_fit` `(K, P)` to `y_fit` `(K, ...)`."""
+    coef, *_ = np.linalg.lstsq(np.column_stack([x_fit, np.ones(len(x_fit))]), y_fit, rcond=None)
+    return np.column_stack([x, np.ones(len(x))]) @ coef
+
+
+def _r2(y: np.ndarray, pb: np.ndarray) -> np.ndarray:
+    """In-sample R^2 per column of `y` `(K, 2)` of the affine map from `pb` `(K, P)`."""
+    return 1.0 - ((y - _affine(pb, y, pb)) ** 2).sum(0) / ((y - y.mean(0)) ** 2).sum(0)
+
+
+def posture_axes(pb: np.ndarray, labels: list[str], seed: int = 0) -> dict:
+    """How well affine maps from the p_k recover spine pitch and ankle offset (R^2 per axis).
+
+    `in_sample`: one map fitted on every p_k. `left_out`: each posture's p_k predicted by a map fitted on the
+    other eight (organised *along axes*: the map carries over to a grid point it has not seen). `within_offset`:
+    spine pitch from a map fitted separately at each ankle offset (does PB order the spine pitches there?).
+    `standing_zmp`: the standing ZMP of each posture (the lean offset it amounts to). `shuffled_mean` /
+    `shuffled_p95` (and `within_offset_shuffled_p95`, labels permuted within each ankle offset): the same R^2 with
+    permuted posture labels, the chance level of a PB that ignored the posture.
+    """
+    y = np.stack([posture_of(c) for c in labels])
+    lab = np.asarray(labels)
+    names = ("spine_pitch", "ankle_offset")
+    err = np.zeros_like(y)
+    for c in dict.fromkeys(labels):
+        held = lab == c
+        err[held] = y[held] - _affine(pb[~held], y[~held], pb[held])
+    rng = np.random.default_rng(seed)
+    shuffled = np.stack([_r2(y[rng.permutation(len(y))], pb) for _ in range(SHUFFLES)])
+    rows = [np.flatnonzero(y[:, 1] == ao) for ao in np.unique(y[:, 1])]
+
+    def within(sp: np.ndarray) -> float:
+        res = sum(((sp[r] - _affine(pb[r], sp[r], pb[r])) ** 2).sum() for r in rows)
+        return float(1.0 - res / sum(((sp[r] - sp[r].mean()) ** 2).sum() for r in rows))
+
+    def permuted_within() -> np.ndarray:
+        sp = y[:, 0].copy()
+        for r in rows:
+            sp[r] = sp[rng.permutation(r)]
+        return sp
+
+    # What the body lets PB see: both postures act on the ankles as a lean offset (their standing z, f, l lie on one
+    # line: sp+5 stands like ao+0.8), so the standing ZMP of the posture is the one-number summary to compare with.
+    z_stand = {c: float(balance.make(c).reset(seed=0)[1]["z_stand"][0]) for c in dict.fromkeys(labels)}
+    zs = np.asarray([z_stand[c] for c in labels])[:, None]
+    return {
+        "in_sample": dict(zip(names, _r2(y, pb).tolist(), strict=True)),
+        "standing_zmp": float(_r2(zs, pb)[0]),
+        "left_out": dict(zip(names, (1.0 - (err**2).sum(0) / ((y - y.mean(0)) ** 2).sum(0)).tolist(), strict=True)),
+        "shuffled_mean": dict(zip(names, shuffled.mean(0).tolist(), strict=True)),
+        "shuffled_p95": dict(zip(names, np.percentile(shuffled, 95, axis=0).tolist(), strict=True)),
+        "within_offset": within(y[:, 0]),
+        "within_offset_shuffled_p95": float(np.percentile([within(permuted_within()) for _ in range(SHUFFLES)], 95)),
+    }
+
+
+# -- push recovery -------------------------------------------------------------------------------------------
+class DPMPBPolicy:
+    """The STM controller as a `push_trial` policy: `policy(obs) -> l_ref`, keeping the LSTM state and `p` fixed.
+
+    The reference z_ref is the first observed ZMP after `reset()` (the standing ZMP, as E_z's). At that first call
+    the env has just been reset at rest, so `WARMUP` copies of its row (standing state, L_STAND) are exactly what the
+    LSTM would have seen had the robot stood still before the push; the push starts during the first step.
+    """
+
+    def __init__(self, controller: Controller, p: np.ndarray, warmup: int = WARMUP):
+        self.controller, self.p, self.warmup = controller, np.asarray(p, np.float32), warmup
+        self.hold = np.full(len(balance.MUSCLES), balance.L_STAND)
+        self.step_ms: list[float] = []
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the state and the reference (a new trial)."""
+        self.state, self.x_prev, self.z_ref = None, None, None
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Targets l_ref (8,) for the observation `obs` ([z, f, l])."""
+        s = np.asarray(obs, np.float64)
+        if self.z_ref is None:
+            self.z_ref = {"z": s[:2].copy()}
+            row = np.concatenate([s, self.hold])
+            for _ in range(self.warmup):
+                self.state = self.controller.step(self.state, s, self.p, self.z_ref, x_prev=row).state
+            self.controller.reset(self.hold)  # standing: the last command and the warm start are L_STAND
+            self.x_prev = row
+        start = time.perf_counter()
+        cs = self.controller.step(self.state, s, self.p, self.z_ref, x_prev=self.x_prev)
+        self.step_ms.append(1e3 * (time.perf_counter() - start))
+        self.state, self.x_prev = cs.state, np.concatenate([s, cs.u])
+        return cs.u
+
+
+def trials(env: balance.BalanceEnv, policy, n: int) -> list[dict]:
+    """`n` seeded push trials (the same pushes for every policy: the seed draws the force)."""
+    return [balance.push_trial(env, policy, n_steps=PUSH_STEPS, seed=EVAL_SEED + i) for i in range(n)]
+
+
+def mean_e_z(runs: list[dict]) -> float:
+    """Mean E_z over trials; a fall counts as infinite."""
+    return float(np.mean([np.inf if r["fallen"] else r["e_z"] for r in runs]))
+
+
+def wrong_class(model: Model, cls: str) -> str:
+    """The trained posture whose PB centroid is farthest from `cls`'s."""
+    classes, cents = model.centroids()
+    d = np.linalg.norm(cents - model.class_pb(cls), axis=1)
+    return classes[int(np.argmax(d))]
+
+
+def push_recovery(exp: Experiment, model: Model, size: Sizes, online_p: dict[str, np.ndarray]) -> None:
+    """E_z per posture and method; records the table and draws the z_x traces."""
+    controller = Controller(model)
+    per, traces = [], {}
+    for cond in size.push_conditions:
+        env = balance.make(cond)
+        z_ref = float(env.reset(seed=EVAL_SEED)[1]["z_stand"][0])
+        conventional = balance.tune_pd(cond, CONVENTIONAL_KP, CONVENTIONAL_KD, TUNE_SEEDS)
+        full = balance.tune_pd(cond, seeds=TUNE_SEEDS)
+        wrong = wrong_class(model, cond)
+        policies = {
+            "none": None,
+            "dpmpb": DPMPBPolicy(controller, online_p[cond]),
+            "dpmpb_centroid": DPMPBPolicy(controller, model.class_pb(cond)),
+            "dpmpb_wrong_p": DPMPBPolicy(controller, model.class_pb(wrong)),
+            "pd_paper": balance.PDPolicy(*PAPER_PD),
+            "pd_tuned": balance.PDPolicy(conventional["kp"], conventional["kd"]),
+            "pd_full_grid": balance.PDPolicy(full["kp"], full["kd"]),
+        }
+        runs = {name: trials(env, policy, size.trials) for name, policy in policies.items()}
+        row = {"condition": cond, "wrong_p_of": wrong}
+        row.update({f"e_z_{name}": mean_e_z(r) for name, r in runs.items()})
+        row.update(
+            pd_tuned_gains=[conventional["kp"], conventional["kd"]],
+            pd_full_grid_gains=[full["kp"], full["kd"]],
+            falls={name: sum(t["fallen"] for t in r) for name, r in runs.items()},
+            ms_per_step=float(np.median(policies["dpmpb"].step_ms)),
+        )
+        per.append(row)
+        traces[cond] = {name: r[0]["z_x"] - z_ref for name, r in runs.items()}
+        traces[cond]["mean_abs"] = {name: np.mean([np.abs(t["z_x"] - z_ref) for t in r], 0) for name, r in runs.items()}
+    methods = [k[4:] for k in per[0] if k.startswith("e_z_")]
+    e_z = {m: float(np.mean([r[f"e_z_{m}"] for r in per])) for m in methods}
+    exp.record(
+        push_trials=per,
+        e_z=e_z,
+        e_z_ratio={m: e_z[m] / e_z["none"] for m in methods},
+        push_conditions=list(size.push_conditions),
+        push_trials_per_condition=size.trials,
+    )
+    cond = size.push_conditions[0]
+    steps = np.arange(PUSH_STEPS) * balance.CONTROL_PERIOD
+    shown = ("none", "dpmpb", "pd_tuned", "pd_full_grid", "pd_paper")
+    path = plot_series(
+        steps,
+        [
+            (f"z_x - z_ref (mm), seed {EVAL_SEED}", [(m, 1e3 * traces[cond][m]) for m in shown]),
+            (f"mean |z_x - z_ref| (mm), {size.trials} pushes", [(m, 1e3 * traces[cond]["mean_abs"][m]) for m in shown]),
+        ],
+        exp.out / "zmp_after_push.png",
+        title=f"balance: ZMP after a 0.2 s push on the waist ({cond})",
+    )
+    exp.figure(path, f"z_x after the push in {cond}: no control, DPMPB (online p), tuned PDs, the paper's PD gains")
+
+
+def run(exp: Experiment) -> None:
+    """The whole experiment; figures into `exp.results`, the report into `exp.out`."""
+    size = QUICK if exp.quick else FULL
+    config = task_config("balance")
+    config.train.epochs, config.train.select_epochs = size.epochs, size.select_epochs
+    conditions = balance.CONDITIONS
+
+    # Uniform draws, as the paper's simulation: l_ref changes unpredictably every step, so it drops out of the
+    # output (STM). A 30 % random walk makes l_ref predictable enough for a borderline CTM (the robot's author).
+    exp.step(f"collecting {size.episodes} random-motion episodes of {size.steps} steps for each of 9 postures")
+    dataset = collect_conditions(exp, ENTRY, config, conditions, size.episodes, size.steps)
+    exp.step("training (structure selection, then the final network)")
+    model = train_and_map(exp, dataset, config)
+    exp.record(pb_axes=posture_axes(model.pb, model.episode_classes, exp.seed))
+
+    exp.step("fitting the PB of the unseen sp+2.5_ao0 and sp0_ao0_soft with W frozen")
+    p_unseen = {}
+    for j, cond in enumerate(balance.UNSEEN):
+        unseen = collect_conditions(
+            exp, ENTRY, config, [cond], 2, size.steps, root=exp.out / "unseen", seed_offset=50_000 + 1000 * j
+        )
+        p_unseen[cond], _ = fit_pb(model, unseen.subset([i for i, e in enumerate(unseen.episodes) if e.cls == cond]))
+    # sp+2.5 should land between its trained neighbours; the soft sole changes the sway, not the lean: where does
+    # it go in a PB space trained on leans only?
+    near, dist = model.recognize(p_unseen["sp0_ao0_soft"])
+    spread = np.linalg.norm(model.class_pb("sp0_ao0") - model.class_pb("sp+5_ao0"))
+    exp.record(
+        unseen_sp_2_5=between_neighbours(model, p_unseen["sp+2.5_ao0"], "sp0_ao0", "sp+5_ao0"),
+        unseen_soft={
+            "nearest": near,
+            "distance": dist,
+            "sp0_to_sp5_distance": float(spread),
+            "pb": p_unseen["sp0_ao0_soft"].tolist(),
+        },
+    )
+
+    exp.step("online recognition of a new episode of every posture")
+    held = collect_conditions(
+        exp, ENTRY, config, conditions, 1, size.online_steps, root=exp.out / "held_out", seed_offset=70_000
+    )
+    figures, trajectories = online_recognition(exp, model, held)
+    exp.record(**figures)
+    pb_map(
+        exp,
+        model,
+        "pb",
+        trajectories,
+        [(f"{c} (unseen)", p) for c, p in p_unseen.items()],
+        title="balance: PB of each episode, online trajectories (-traj), unseen postures",
+    )
+    online_p = {cls: traj[-1] for cls, traj in trajectories}
+
+    exp.step("push recovery: no control, DPMPB, PD (the paper's gains, tuned)")
+    push_recovery(exp, model, size, online_p)
+
+    r = exp.results
+    axes = r["pb_axes"]
+    e, ratio = r["e_z"], r["e_z_ratio"]
+    exp.text(
+        f"Network: {r['structure']} (L_n: {', '.join(f'{k} {v:.3f}' for k, v in r['losses'].items())}; the paper: "
+        "L_1..4 = 0.045, 0.018, 0.047, 0.296, STM with L_thre = 0.2), trained on "
+        f"{r['train_episodes']} episodes ({r['train_steps']} steps); final loss {fmt(r['final_loss'])} (the paper: "
+        f"0.051), validation loss {fmt(r['val_loss'])} against {fmt(r['no_change_loss'])} for predicting no change."
+    )
+    exp.text(
+        "PB along the posture axes: R^2 of an affine map from p_k to (spine pitch, ankle offset) = "
+        f"({fmt(axes['in_sample']['spine_pitch'])}, {fmt(axes['in_sample']['ankle_offset'])}); for a posture left "
+        f"out of the fit ({fmt(axes['left_out']['spine_pitch'])}, {fmt(axes['left_out']['ankle_offset'])}); with "
+        f"shuffled labels {fmt(axes['shuffled_mean']['spine_pitch'])}, {fmt(axes['shuffled_mean']['ankle_offset'])} "
+        f"on average (95th percentile {fmt(axes['shuffled_p95']['spine_pitch'])}, "
+        f"{fmt(axes['shuffled_p95']['ankle_offset'])}). Spine pitch from a map fitted at each ankle offset: R^2 "
+        f"{fmt(axes['within_offset'])} (shuffled within each offset: 95th percentile "
+        f"{fmt(axes['within_offset_shuffled_p95'])}); the posture's standing ZMP: R^2 {fmt(axes['standing_zmp'])}. "
+        "In this body both postures act on the ankles as a lean offset: their standing z, f and l lie on one line "
+        "(sp+5 stands like ao+0.8) and the sway is the same, so PB lays the nine postures out along that offset, "
+        "spine pitch ordered within each ankle offset but along nearly the same direction as the offset; one "
+        "linear map cannot tell 5 deg of spine pitch from 0.8 deg of ankle offset."
+    )
+    soft = r["unseen_soft"]
+    exp.text(
+        f"Unseen postures (PB fitted with W frozen): sp+2.5_ao0 at t = {fmt(r['unseen_sp_2_5']['t'], 2)} between "
+        f"sp0_ao0 (0) and sp+5_ao0 (1); sp0_ao0 with soft soles nearest to {soft['nearest']} at "
+        f"{fmt(soft['distance'])} (sp0_ao0 to sp+5_ao0: {fmt(soft['sp0_to_sp5_distance'])})."
+    )
+    rows = "\n".join(
+        f"| {t['condition']} | {fmt(t['e_z_none'])} | {fmt(t['e_z_dpmpb'])} | {fmt(t['e_z_dpmpb_centroid'])} | "
+        f"{fmt(t['e_z_dpmpb_wrong_p'])} ({t['wrong_p_of']}) | {fmt(t['e_z_pd_paper'])} | {fmt(t['e_z_pd_tuned'])} "
+        f"{tuple(t['pd_tuned_gains'])} | {fmt(t['e_z_pd_full_grid'])} {tuple(t['pd_full_grid_gains'])} |"
+        for t in r["push_trials"]
+    )
+    exp.text(
+        f"E_z (m) after a {balance.PUSH_FORCE:g} N, 0.2 s push, mean of {r['push_trials_per_condition']} seeded "
+        "pushes (the same pushes for every method; PD gains tuned on other seeds):\n\n"
+        "| posture | none | DPMPB (online p) | DPMPB (centroid p) | DPMPB (wrong p) | PD (0.03, 0.1) | "
+        "PD tuned, kp, kd >= 0 | PD tuned, full grid |\n|---|---|---|---|---|---|---|---|\n" + rows
+    )
+    exp.write(
+        "Balance of a standing musculoskeletal body under posture changes",
+        [
+            ("structure (L_n of l_ref)", f"{r['structure']} ({fmt(r['losses'].get('l_ref'))})", "STM (0.296)"),
+            (
+                "PB -> (spine pitch, ankle offset) R^2 (shuffled labels, 95th pct.)",
+                f"{fmt(axes['in_sample']['spine_pitch'])}, {fmt(axes['in_sample']['ankle_offset'])} "
+                f"({fmt(axes['shuffled_p95']['spine_pitch'])}, {fmt(axes['shuffled_p95']['ankle_offset'])})",
+                "organised along both axes (figure)",
+            ),
+            (
+                "PB -> spine pitch R^2 within each ankle offset (shuffled)",
+                f"{fmt(axes['within_offset'])} ({fmt(axes['within_offset_shuffled_p95'])})",
+                "",
+            ),
+            ("PB silhouette by posture", fmt(r["pb_consistency"]["silhouette"]), ""),
+            ("online recognition accuracy", fmt(r["online_accuracy"]), "p approaches the target"),
+            ("steps to recognise (mean)", fmt(r["online_steps_to_recognise_mean"], 0), "280 (real robot)"),
+            ("E_z without control", fmt(e["none"]), "0.816"),
+            ("E_z with DPMPB control (ratio)", f"{fmt(e['dpmpb'])} ({fmt(ratio['dpmpb'], 2)})", "0.617 (0.76)"),
+            ("E_z with PD (0.03, 0.1)", f"{fmt(e['pd_paper'])} ({fmt(ratio['pd_paper'], 2)})", "0.791 (0.97)"),
+            ("E_z with tuned PD, kp, kd >= 0", f"{fmt(e['pd_tuned'])} ({fmt(ratio['pd_tuned'], 2)})", "about 0.8"),
+            (
+                "E_z with tuned PD, full grid (both signs)",
+                f"{fmt(e['pd_full_grid'])} ({fmt(ratio['pd_full_grid'], 2)})",
+                "",
+            ),
+            (
+                "E_z with DPMPB, centroid p / wrong p",
+                f"{fmt(e['dpmpb_centroid'])} / {fmt(e['dpmpb_wrong_p'])}",
+                "",
+            ),
+        ],
+    )
+
+
+def check(results: dict) -> list[str]:
+    """The orderings the experiment claims; empty when they all hold."""
+    r, bad = results, []
+    if r["structure"] != "STM":
+        bad.append(f"structure selection chose {r['structure']}, not the paper's STM")
+    axes = r["pb_axes"]
+    for axis in ("ankle_offset", "spine_pitch"):
+        got, chance = axes["in_sample"][axis], axes["shuffled_p95"][axis]
+        if not (got > 0.5 and got > chance + 0.3):
+            bad.append(
+                f"PB is not organised along {axis}: a linear map recovers it with R^2 {got:.2f} (shuffled labels' "
+                f"95th percentile {chance:.2f})"
+            )
+    got, chance = axes["within_offset"], axes["within_offset_shuffled_p95"]
+    if not (got > 0.8 and got > chance + 0.2):
+        bad.append(f"PB does not order spine pitch at each ankle offset (R^2 {got:.2f}, shuffled {chance:.2f})")
+    if r["pb_consistency"]["silhouette"] is None or r["pb_consistency"]["silhouette"] < 0.25:
+        bad.append(f"PB does not group by posture (silhouette {r['pb_consistency']['silhouette']})")
+    if r["online_accuracy"] < 0.5:
+        bad.append(f"online recognition accuracy {r['online_accuracy']:.2f}")
+    e = r["e_z"]
+    if not e["dpmpb"] < 0.85 * e["none"]:
+        bad.append(f"DPMPB control does not lower E_z clearly ({e['dpmpb']:.3f} against {e['none']:.3f} without)")
+    if not e["dpmpb"] < e["pd_paper"]:
+        bad.append(f"DPMPB control ({e['dpmpb']:.3f}) is not better than the paper's PD gains ({e['pd_paper']:.3f})")
+    if not e["dpmpb"] < e["pd_tuned"]:
+        bad.append(
+            f"DPMPB control ({e['dpmpb']:.3f}) is not better than the PD tuned over gains kp, kd >= 0 "
+            f"({e['pd_tuned']:.3f})"
+        )
+    if not e["dpmpb"] < e["pd_full_grid"]:
+        bad.append(
+            f"DPMPB control ({e['dpmpb']:.3f}) is not better than the PD tuned over the full grid, both signs "
+            f"({e['pd_full_grid']:.3f})"
+        )
+    return bad

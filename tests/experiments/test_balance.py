@@ -1,0 +1,65 @@
+"""The quick balance experiment end to end: its report, and the orderings of the paper it reproduces (or not)."""
+
+import json
+
+import pytest
+
+from dpmpb.experiments import balance, run_experiment
+
+KNOWN_FAILURES = ("PB is not organised along spine_pitch", "DPMPB control")
+"""Orderings that do not hold in this body, measured and explained in the experiment's report: spine pitch acts on
+the ankles like a small ankle offset (one linear map cannot separate them), and a PD tuned over both gain signs
+damps the sway better than DPMPB. A change that makes one of them hold fails `test_only_the_known_orderings_fail`
+on purpose: then update this list and the report."""
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("balance")
+    results, problems = run_experiment("balance", out, quick=True)
+    return out, results, problems
+
+
+def test_the_report_has_the_figures(quick):
+    out, results, _ = quick
+    assert json.loads((out / "results.json").read_text())["e_z"] == pytest.approx(results["e_z"])
+    report = (out / "report.md").read_text()
+    for png in ("pb.png", "zmp_after_push.png"):
+        assert (out / png).stat().st_size > 10_000 and png in report
+    assert "| E_z without control |" in report and "0.816" in report
+
+
+def test_structure_selection_gives_the_papers_stm(quick):
+    _, r, _ = quick
+    assert r["structure"] == "STM" and r["outputs"] == ["z", "f", "l"]
+    assert r["losses"]["l_ref"] > 0.5  # uniform random targets are unpredictable (the paper: 0.296 > L_thre 0.2)
+
+
+def test_pb_is_organised_by_posture(quick):
+    _, r, _ = quick
+    axes = r["pb_axes"]
+    assert r["pb_consistency"]["silhouette"] > 0.5 and r["pb_consistency"]["loo_accuracy"] > 0.9
+    # Ankle offset is a linear axis of PB, far above what shuffled labels give.
+    assert axes["in_sample"]["ankle_offset"] > 0.8 > axes["shuffled_p95"]["ankle_offset"] + 0.3
+    assert axes["left_out"]["ankle_offset"] > 0.7
+    # Spine pitch is ordered at each ankle offset, and PB follows the lean the two postures amount to.
+    assert axes["within_offset"] > 0.9 > axes["within_offset_shuffled_p95"] + 0.2
+    assert axes["standing_zmp"] > 0.8
+    assert r["online_accuracy"] >= 0.5
+
+
+def test_control_lowers_the_zmp_error_after_a_push(quick):
+    _, r, _ = quick
+    e = r["e_z"]
+    assert e["dpmpb"] < 0.85 * e["none"]  # doing nothing scores 1.0
+    assert e["dpmpb"] < e["pd_paper"]
+    assert e["pd_full_grid"] <= e["pd_tuned"] < e["pd_paper"] < e["none"]  # the full grid contains the other one
+    assert e["dpmpb_wrong_p"] > 1.5 * e["dpmpb"]  # with another posture's PB the controller fights the lean
+    assert not any(n for t in r["push_trials"] for n in t["falls"].values())
+
+
+def test_only_the_known_orderings_fail(quick):
+    _, r, problems = quick
+    assert problems == balance.check(r)
+    assert sorted(p for p in problems if not p.startswith(KNOWN_FAILURES)) == []
+    assert any(p.startswith("PB is not organised along spine_pitch") for p in problems)
