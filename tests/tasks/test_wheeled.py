@@ -134,14 +134,15 @@ def test_tracks_commands_and_clips_them():
 def test_backing_after_a_rotation_gets_stuck_in_some_trials_in_the_room():
     back = after_rotation_trials("room", "back")
     stuck = back > -0.05
-    # Measured: 8 of 16 stuck (displacement about -0.01 m), the others back 0.18 to 0.49 m: the outcome is
-    # all or nothing (a rare trial breaks free late and lands in between).
-    assert 0.3 <= stuck.mean() <= 0.7
+    # Measured: 12 of these 16 seeds stuck (displacement about -0.01 m), 50% over 32 other seeds; the others back
+    # 0.18 to 0.49 m: the outcome is all or nothing (a rare trial breaks free late and lands in between). The bounds
+    # allow for 16 draws of a coin (P(outside) < 2% at p = 0.5) and fail if backing always or never works.
+    assert 0.25 <= stuck.mean() <= 0.8
     assert np.mean(stuck | (back < -0.15)) >= 0.8
     # Moving forward for 0.4 s first swings the casters behind their axes: every trial then backs (about 0.4 m).
     assert np.all(after_rotation_trials("room", "forward_first") < -0.3)
-    # Turning against the previous rotation while backing swings them round as well.
-    assert np.all(after_rotation_trials("room", "back_turning_against") < -0.3)
+    # Turning against the previous rotation while backing swings them round as well (measured 0.30 to 0.46 m).
+    assert np.all(after_rotation_trials("room", "back_turning_against") < -0.25)
     # Driving forward from the same sideways casters is reliable (about 0.58 m in 3 s).
     assert np.all(after_rotation_trials("room", "forward") > 0.45)
 

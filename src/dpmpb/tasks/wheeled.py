@@ -79,8 +79,12 @@ OBS_LIMIT = np.array([2.0, 4.0])
 FRICTION_JITTER = 0.1
 """Per-episode relative spread of the floor friction (uniform, +-10%): a floor is never the same everywhere."""
 CASTER_JITTER = 0.4
-"""Per-episode relative spread (uniform, +-40%) of each caster's swivel friction and return spring: worn casters
-differ from one another, and this is what makes backing after a rotation succeed in some trials and not others."""
+"""Relative spread (uniform, +-40%) of each caster's swivel friction and return spring: worn casters differ from one
+another, and this is what makes backing after a rotation succeed in some trials and not others."""
+CASTER_RACE = np.pi
+"""Swivel angle (rad) over which a caster's friction and spring factors are redrawn once on average: a worn bearing
+does not turn equally freely all round its race. So the casters' stiffness changes as they swivel, inside an
+episode as well as between episodes, and a caster that does not swivel (a stalled base) keeps its own."""
 
 SETTLE_TIME = 0.5
 """Seconds simulated at reset with a zero command, so that the base starts at rest on its suspension."""
@@ -190,6 +194,7 @@ class WheeledBaseEnv(gymnasium.Env):
         d.ctrl[self._translation] = w_ref[0] / self._wheel_radius
         d.ctrl[self._rotation] = w_ref[1] * self._track / (2.0 * self._wheel_radius)
         x0, y0, yaw0 = self._pose()
+        swivel0 = d.qpos[self._swivel_qpos].copy()
         left = self._n_sub
         while left > 0:
             # A push may end inside this period: run its remaining substeps with the force, the rest without.
@@ -202,11 +207,24 @@ class WheeledBaseEnv(gymnasium.Env):
                 if self._push_steps == 0:
                     d.xfrc_applied[self._push_body, :3] = 0.0
             left -= n
+        # Each caster gets new factors with a probability set by how far it swivelled in this period.
+        swivelled = np.abs(d.qpos[self._swivel_qpos] - swivel0)
+        self._redraw_casters(self.np_random.random(4) < swivelled / CASTER_RACE)
         x1, y1, yaw1 = self._pose()
         turn = float(_wrap(yaw1 - yaw0))
         heading = yaw0 + turn / 2.0  # the displacement is projected on the mid-period heading
         forward = np.cos(heading) * (x1 - x0) + np.sin(heading) * (y1 - y0)
         self._last_w = np.array([forward, turn]) / CONTROL_PERIOD
+
+    def _redraw_casters(self, which: np.ndarray) -> None:
+        """New swivel friction and return spring factors for the casters selected by `which` `(4,)`."""
+        n = int(which.sum())
+        if n == 0:
+            return
+        rng, m = self.np_random, self.model
+        dof, springs = self._swivel_dof[which], self._springs[which]
+        m.dof_frictionloss[dof] = self._swivel_friction0[which] * rng.uniform(1 - CASTER_JITTER, 1 + CASTER_JITTER, n)
+        m.tendon_stiffness[springs] = self._spring0[which] * rng.uniform(1 - CASTER_JITTER, 1 + CASTER_JITTER, n)
 
     def _rotate_in_place(self, direction: float, speed: float) -> tuple[np.ndarray, np.ndarray]:
         """Turn one full turn at `speed` rad/s, then stop; returns the observations and commands of the way."""
@@ -247,10 +265,7 @@ class WheeledBaseEnv(gymnasium.Env):
             raise ValueError(f"wheeled: rotation_speed must be in [0.05, {W_REF_HIGH[1]}] rad/s, got {speed}")
         m, d, rng = self.model, self.data, self.np_random
         m.geom_friction[self._floor, 0] = self._friction0 * rng.uniform(1 - FRICTION_JITTER, 1 + FRICTION_JITTER)
-        m.dof_frictionloss[self._swivel_dof] = self._swivel_friction0 * rng.uniform(
-            1 - CASTER_JITTER, 1 + CASTER_JITTER, size=4
-        )
-        m.tendon_stiffness[self._springs] = self._spring0 * rng.uniform(1 - CASTER_JITTER, 1 + CASTER_JITTER, size=4)
+        self._redraw_casters(np.ones(4, bool))
         mujoco.mj_resetData(m, d)
         d.qpos[self._swivel_qpos] = rng.uniform(-np.pi, np.pi, size=4)
         self._push_steps = 0
