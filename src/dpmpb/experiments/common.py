@@ -109,13 +109,20 @@ def collect_conditions(
     step: float = 0.1,
     seed_offset: int = 0,
     reset_options: dict | None = None,
+    policy: Callable[[int], Callable] | None = None,
 ) -> Dataset:
-    """Random-motion episodes of every condition into `root` (default: the experiment's data folder)."""
+    """Random-motion episodes of every condition into `root` (default: the experiment's data folder).
+
+    `policy(seed)` makes an episode's policy `(s, k) -> u` (an experiment's own motion); default the library's
+    `random_motion` of kind `motion` and step `step`.
+    """
     root = root or exp.data
     for j, cond in enumerate(conditions):
         base = exp.seed * 100_000 + seed_offset + 1000 * j
 
         def factory(i: int, base: int = base) -> Callable:
+            if policy is not None:
+                return policy(base + i)
             return random_motion(config, motion, step, seed=base + i)
 
         collect(entry, config, cond, episodes, steps, root, factory, seed=base, reset_options=reset_options)

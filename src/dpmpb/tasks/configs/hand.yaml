@@ -23,7 +23,7 @@ train:
   batch: 64
   epochs: 60
   lr: 0.001
-  pb_lr: 0.01
+  pb_lr: 0.05             # large: the p_k must separate before W learns to read the object off the inputs
   pb_l2: 0.0001
   l_thre: 0.3             # the paper's threshold; its selection removed u from the output (STM)
   structure: auto
@@ -41,16 +41,19 @@ online:
 # Grasp keeping (paper eq. hand-control-loss):
 #   h = ||w1 (x) (F_pred - F_init)||_2 + w2 ||theta_pred - theta_init||_2 + w3 ||l_pred - l_init||_2,
 #   w1[i] = 1 where F_pred >= F_init, w4 = 3 below (a contact sensor can only drop to 0 but rises to its rating).
-# No ref: the caller sets the references to the state at the start of the trial (the settled grasp).
-# Horizon, learning rates and epochs are the paper's light preset.
+# No ref: the caller sets the references to the state just before the push (the settled grasp).
+# Horizon, learning rates and epochs are the paper's light preset. The paper gives no weights; F's is low because
+# a downward push mostly lifts the object off the palm sensors, which no muscle command restores (measured: closing
+# or opening the fingers raises F's part of the loss), so at weight 1 that part swamps the wrist's, which the
+# muscles can hold. gamma_max: with normalised gradients, steps of 0.3 (normalised units) over the horizon.
 control:
   horizon: 8
   n_batch: 4
   n_epoch: 3
-  gamma_max: 1.0
+  gamma_max: 0.3
   normalize_grad: true
   objective:
-    - {term: target, signal: F, weight: 1.0, above: 1.0, below: 3.0}
+    - {term: target, signal: F, weight: 0.3, above: 1.0, below: 3.0}
     - {term: target, signal: theta, weight: 1.0}
     - {term: target, signal: l, weight: 0.5}
 
