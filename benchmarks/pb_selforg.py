@@ -24,10 +24,10 @@ from dpmpb.online import fit_pb
 from dpmpb.trainer import train
 
 REMEDIES = {
-    "default": {},
+    "default": {},  # pb_lr = 10 x lr
     "lr 0.001": {"lr": 0.001},
-    "pb_lr = lr": {"pb_lr": "x1"},
-    "pb_lr x10": {"pb_lr": "x10"},
+    "pb_lr = lr": {"pb_lr": "x1"},  # the paper's single learning rate
+    "pb_lr x30": {"pb_lr": "x30"},
     "pb_l2 0.01": {"pb_l2": 0.01},
     "weight_decay 1e-3": {"weight_decay": 1e-3},
     "dropout 0.1": {"dropout": 0.1},
