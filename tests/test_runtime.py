@@ -166,12 +166,12 @@ def test_overruns_are_counted():
     import time
 
     class Fast(ListRobot):
-        period = 0.002
+        period = 0.05  # wide enough that a step without the sleep never overruns on a loaded machine
 
-    robot = Fast(lambda k: Observation(np.zeros(4), k * 0.002))
+    robot = Fast(lambda k: Observation(np.zeros(4), k * 0.05))
 
     def slow(s, k):
-        time.sleep(0.004 if k % 2 else 0.0)
+        time.sleep(0.08 if k % 2 else 0.0)
         return np.zeros(2)
 
     report = Runner(robot, CFG, policy=slow).run(10)
