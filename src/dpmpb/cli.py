@@ -705,12 +705,13 @@ def _run_experiment(task: str, output: Path, quick: bool, seed: int, as_json: bo
 
     rep = _reporter(as_json)
     results, problems = run_experiment(task, output, quick=quick, seed=seed, reporter=rep)
-    t = Table(title=f"{task} experiment: {output / 'report.md'}")
+    t = Table(title=f"{task} experiment ({results['seconds']:.0f} s): {output / 'report.md'}")
     t.add_column("figure")
-    t.add_column("value", justify="right")
-    for k, v in results.items():
-        if isinstance(v, int | float | str | bool) and k not in ("quick",):
-            t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+    t.add_column("this run", justify="right")
+    t.add_column("the paper")
+    for row in results["headline"]:
+        t.add_row(row["figure"], row["value"], row["paper"])
+    t.add_row("orderings the paper claims", "all hold" if not problems else f"{len(problems)} did not hold", "")
     rep.table(t)
     for problem in problems:
         rep.warn(f"ordering did not hold: {problem}")

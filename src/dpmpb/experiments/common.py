@@ -8,6 +8,7 @@ train, OnlinePBUpdater, AnomalyDetector, Controller, runtime).
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -41,6 +42,8 @@ class Experiment:
     results: dict[str, Any] = field(default_factory=dict)
     sections: list[str] = field(default_factory=list)
     started: float = field(default_factory=time.perf_counter)
+    collected: set[Path] = field(default_factory=set)
+    """Dataset folders this run has written to (`collect_conditions` empties each before its first use)."""
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -74,6 +77,7 @@ class Experiment:
         """
         self.results["seconds"] = round(time.perf_counter() - self.started, 1)
         self.results["quick"] = self.quick
+        self.results["headline"] = [{"figure": a, "value": b, "paper": c} for a, b, c in headline]
         rows = "\n".join(f"| {a} | {b} | {c} |" for a, b, c in headline)
         text = (
             f"# {title}\n\n"
@@ -114,9 +118,15 @@ def collect_conditions(
     """Random-motion episodes of every condition into `root` (default: the experiment's data folder).
 
     `policy(seed)` makes an episode's policy `(s, k) -> u` (an experiment's own motion); default the library's
-    `random_motion` of kind `motion` and step `step`.
+    `random_motion` of kind `motion` and step `step`. A folder inside the experiment's output is emptied before
+    the run first writes to it, so a second run into the same output starts from the same data as the first.
     """
-    root = root or exp.data
+    root = Path(root or exp.data)
+    if root not in exp.collected:
+        # `collect` appends to a dataset; an earlier run into the same folder must not double this one's data.
+        if root.resolve().is_relative_to(exp.out.resolve()):
+            shutil.rmtree(root, ignore_errors=True)
+        exp.collected.add(root)
     for j, cond in enumerate(conditions):
         base = exp.seed * 100_000 + seed_offset + 1000 * j
 
