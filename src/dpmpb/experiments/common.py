@@ -153,7 +153,8 @@ def train_and_map(exp: Experiment, dataset: Dataset, config: Config) -> Model:
         no_change_loss=r.get("no_change_loss"),
         pb_consistency=r["pb_consistency"],
         train_episodes=len(model.episodes),
-        train_steps=int(sum(len(e) for e in dataset.episodes)),
+        train_steps=int(sum(len(e) for e in dataset.episodes if e.name in set(model.episodes))),
+        recorded_steps=int(sum(len(e) for e in dataset.episodes)),
     )
     return model
 

@@ -294,7 +294,7 @@ def run(exp: Experiment) -> None:
             (
                 "training data",
                 f"{size.episodes * len(conditions)} episodes ({r['train_episodes']} trained, the rest for "
-                f"validation), {r['train_steps']} steps, {len(model.pb[0])}-D PB",
+                f"validation), {r['recorded_steps']} steps, {len(model.pb[0])}-D PB",
                 "36 episodes, about 18000 steps, 8-D PB",
             ),
             ("PB silhouette by object", fmt(r["pb_consistency"]["silhouette"]), "clusters by object (figure)"),
