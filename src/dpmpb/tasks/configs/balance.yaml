@@ -27,16 +27,23 @@ online:
   n_max: 300                                 # the paper adapted on about 280 steps
 
 control:
-  horizon: 15                                # 3 s: between two and three sway periods (about 1.2 s)
-  n_batch: 5
-  n_epoch: 10
-  gamma_max: 1.0
-  normalize_grad: false
+  # Tuned on the push-recovery trials (full run's model, class-centroid and online p, TUNE seeds 0-4, pushes forward
+  # and backward; confirmed on the EVAL seeds). E_z forward, online p (the paper's protocol), 4 postures: 0.092 on the
+  # eval seeds (the paper's loss at horizon 15, weights 0.02, gamma_max 1, plain gradient: 0.107), under the PD tuned
+  # over kp, kd >= 0 (0.099) but not the PD tuned over both signs (0.082). What bounds it is the model: trained on
+  # random motion without external forces, it mispredicts the free sway just after a push (one-step z_x error about
+  # 40 and 24 mm on the 1st and 2nd steps, under 2 mm later), so the first predicted ZMP, the one most wrong, is left
+  # out of the target term (start: 1). 1-5 ms per step.
+  horizon: 10                                # 2 s: under two sway periods (about 1.2 s)
+  n_batch: 8
+  n_epoch: 15
+  gamma_max: 2.0
+  normalize_grad: true
   # The paper's eq. (balance-loss): ||z - z_ref|| + w1 ||f[3:T] - f[2:T-1]|| + w2 ||l[3:T] - l[2:T-1]|| + w3 ||u||.
   objective:
-    - {term: target, signal: z, weight: 1.0}             # z_ref from the caller: the standing ZMP (info["z_stand"])
-    - {term: smooth, signal: f, weight: 0.02, start: 1}  # from the 2nd predicted step, as f[3:T] - f[2:T-1]
-    - {term: smooth, signal: l, weight: 0.02, start: 1}
+    - {term: target, signal: z, weight: 1.0, start: 1}   # z_ref from the caller: the standing ZMP (info["z_stand"])
+    - {term: smooth, signal: f, weight: 0.3, start: 1}   # from the 2nd predicted step, as f[3:T] - f[2:T-1]
+    - {term: smooth, signal: l, weight: 0.3, start: 1}
     - {term: target, signal: l_ref, weight: 0.02, ref: 0.291}   # ||u||: deviation from the standing targets
 
 env:
