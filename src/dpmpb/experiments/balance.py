@@ -24,14 +24,10 @@ from dpmpb.control import Controller
 from dpmpb.experiments.common import (
     Experiment,
     between_neighbours,
-    collect_conditions,
     fmt,
-    online_recognition,
-    pb_map,
-    train_and_map,
+    learn,
 )
 from dpmpb.model import Model
-from dpmpb.online import fit_pb
 from dpmpb.plots import plot_series
 from dpmpb.tasks import balance, task_config
 
@@ -252,19 +248,11 @@ def run(exp: Experiment) -> None:
 
     # Uniform draws, as the paper's simulation: l_ref changes unpredictably every step, so it drops out of the
     # output (STM). A 30 % random walk makes l_ref predictable enough for a borderline CTM (the robot's author).
-    exp.step(f"collecting {size.episodes} random-motion episodes of {size.steps} steps for each of 9 postures")
-    dataset = collect_conditions(exp, ENTRY, config, conditions, size.episodes, size.steps)
-    exp.step("training (structure selection, then the final network)")
-    model = train_and_map(exp, dataset, config)
+    learned = learn(
+        exp, ENTRY, config, conditions, balance.UNSEEN, size.episodes, size.steps, 2, size.online_steps, what="posture"
+    )
+    model, p_unseen = learned.model, learned.p_unseen
     exp.record(pb_axes=posture_axes(model.pb, model.episode_classes, exp.seed))
-
-    exp.step("fitting the PB of the unseen sp+2.5_ao0 and sp0_ao0_soft with W frozen")
-    p_unseen = {}
-    for j, cond in enumerate(balance.UNSEEN):
-        unseen = collect_conditions(
-            exp, ENTRY, config, [cond], 2, size.steps, root=exp.out / "unseen", seed_offset=50_000 + 1000 * j
-        )
-        p_unseen[cond], _ = fit_pb(model, unseen.subset([i for i, e in enumerate(unseen.episodes) if e.cls == cond]))
     # sp+2.5 should land between its trained neighbours; the soft sole changes the sway, not the lean: where does
     # it go in a PB space trained on leans only?
     near, dist = model.recognize(p_unseen["sp0_ao0_soft"])
@@ -278,22 +266,7 @@ def run(exp: Experiment) -> None:
             "pb": p_unseen["sp0_ao0_soft"].tolist(),
         },
     )
-
-    exp.step("online recognition of a new episode of every posture")
-    held = collect_conditions(
-        exp, ENTRY, config, conditions, 1, size.online_steps, root=exp.out / "held_out", seed_offset=70_000
-    )
-    figures, trajectories = online_recognition(exp, model, held)
-    exp.record(**figures)
-    pb_map(
-        exp,
-        model,
-        "pb",
-        trajectories,
-        [(f"{c} (unseen)", p) for c, p in p_unseen.items()],
-        title="balance: PB of each episode, online trajectories (-traj), unseen postures",
-    )
-    online_p = {cls: traj[-1] for cls, traj in trajectories}
+    online_p = learned.online_p
 
     exp.step("push recovery: no control, DPMPB, PD (the paper's gains, tuned)")
     push_recovery(exp, model, size, online_p)

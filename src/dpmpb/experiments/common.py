@@ -24,7 +24,7 @@ from dpmpb.data import Dataset, load_dataset
 from dpmpb.fileio import atomic_write_text
 from dpmpb.model import Model
 from dpmpb.modelfile import save_model
-from dpmpb.online import OnlinePBUpdater, steps_to_recognize
+from dpmpb.online import OnlinePBUpdater, fit_pb, steps_to_recognize
 from dpmpb.plots import plot_pb
 from dpmpb.progress import Reporter
 from dpmpb.trainer import train
@@ -157,6 +157,68 @@ def train_and_map(exp: Experiment, dataset: Dataset, config: Config) -> Model:
         recorded_steps=int(sum(len(e) for e in dataset.episodes)),
     )
     return model
+
+
+@dataclass(frozen=True)
+class Learned:
+    """What the steps every experiment starts with (`learn`) give it."""
+
+    model: Model
+    held_out: Dataset
+    """One new episode of every trained condition (streamed through the Online PB Updater)."""
+    p_unseen: dict[str, np.ndarray]
+    """The PB of each unseen condition, fitted with W frozen."""
+    online_p: dict[str, np.ndarray]
+    """The PB at the end of each held-out episode's stream, by its condition."""
+
+
+def learn(
+    exp: Experiment,
+    entry: str,
+    config: Config,
+    conditions: Sequence[str],
+    unseen: Sequence[str],
+    episodes: int,
+    steps: int,
+    unseen_episodes: int,
+    online_steps: int,
+    policy: Callable[[int], Callable] | None = None,
+    what: str = "condition",
+) -> Learned:
+    """The paper's protocol up to control, shared by every experiment.
+
+    1. `episodes` episodes of `steps` steps of each condition (`policy`, default uniform random motion);
+    2. structure selection and training, the training figures (`train_and_map`);
+    3. the PB of each unseen condition from `unseen_episodes` episodes, W frozen;
+    4. online recognition of one new `online_steps`-step episode of every condition, figures recorded;
+    5. the PB map with the online trajectories and the unseen conditions' PB (`pb.png`).
+    """
+    exp.step(f"collecting {episodes} episodes of {steps} steps for each of {len(conditions)} {what}s")
+    dataset = collect_conditions(exp, entry, config, conditions, episodes, steps, policy=policy)
+    exp.step("training (structure selection, then the final network)")
+    model = train_and_map(exp, dataset, config)
+
+    exp.step(f"fitting the PB of the unseen {', '.join(unseen)} with W frozen")
+    new = collect_conditions(
+        exp, entry, config, unseen, unseen_episodes, steps, exp.out / "unseen", seed_offset=50_000, policy=policy
+    )
+    p_unseen = {c: fit_pb(model, new.subset([i for i, e in enumerate(new.episodes) if e.cls == c]))[0] for c in unseen}
+
+    exp.step(f"online recognition of a new episode of every {what}")
+    held = collect_conditions(
+        exp, entry, config, conditions, 1, online_steps, exp.out / "held_out", seed_offset=70_000, policy=policy
+    )
+    figures, trajectories = online_recognition(exp, model, held)
+    exp.record(**figures)
+    pb_map(
+        exp,
+        model,
+        "pb",
+        trajectories,
+        [(f"{c} (unseen)", p) for c, p in p_unseen.items()],
+        title=f"{exp.task}: PB of each episode, online trajectories (-traj), unseen {', '.join(unseen)}",
+    )
+    return Learned(model, held, p_unseen, {cls: traj[-1] for cls, traj in trajectories})
 
 
 def stream(model: Model, x: np.ndarray, p0: np.ndarray | str | None = None) -> list:

@@ -26,13 +26,9 @@ from dpmpb.control import Controller
 from dpmpb.experiments.common import (
     Experiment,
     between_neighbours,
-    collect_conditions,
     fmt,
-    online_recognition,
-    pb_map,
-    train_and_map,
+    learn,
 )
-from dpmpb.online import fit_pb
 from dpmpb.plots import plot_series
 from dpmpb.runtime import EpisodeLog, GymRobot, Runner, observed_costs
 from dpmpb.tasks import hand, task_config
@@ -175,41 +171,21 @@ def run(exp: Experiment) -> None:
     config.train.epochs, config.train.select_epochs = size.epochs, size.select_epochs
     conditions = hand.CONDITIONS
 
-    exp.step(f"collecting {size.episodes} random-motion episodes of {size.steps} steps for each of {len(conditions)}")
-    grasping = functools.partial(grasp_motion, config)
-    dataset = collect_conditions(exp, ENTRY, config, conditions, size.episodes, size.steps, policy=grasping)
-    exp.step("training (structure selection, then the final network)")
-    model = train_and_map(exp, dataset, config)
-
-    exp.step("fitting the PB of the unseen cylinder_l with W frozen")
-    unseen = collect_conditions(
+    learned = learn(
         exp,
         ENTRY,
         config,
+        conditions,
         hand.UNSEEN,
-        size.unseen_episodes,
+        size.episodes,
         size.steps,
-        exp.out / "unseen",
-        seed_offset=50_000,
-        policy=grasping,
+        size.unseen_episodes,
+        size.online_steps,
+        policy=functools.partial(grasp_motion, config),
+        what="object",
     )
-    p_unseen, _ = fit_pb(model, unseen)
+    model, held, p_unseen = learned.model, learned.held_out, learned.p_unseen["cylinder_l"]
     exp.record(unseen_cylinder_l=between_neighbours(model, p_unseen, "cylinder", "gripper"))
-
-    exp.step("online recognition of a new episode of every object")
-    held = collect_conditions(
-        exp, ENTRY, config, conditions, 1, size.online_steps, exp.out / "held_out", seed_offset=70_000, policy=grasping
-    )
-    figures, trajectories = online_recognition(exp, model, held)
-    exp.record(**figures)
-    pb_map(
-        exp,
-        model,
-        "pb",
-        trajectories,
-        [("cylinder_l (unseen)", p_unseen)],
-        title="hand: PB of each episode, online trajectories (-traj), unseen cylinder_l",
-    )
 
     exp.step("contact detection: p held at 'none'")
     detector = AnomalyDetector.from_model(model)

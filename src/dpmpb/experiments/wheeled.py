@@ -35,14 +35,10 @@ from dpmpb.control import Controller
 from dpmpb.experiments.common import (
     Experiment,
     between_neighbours,
-    collect_conditions,
     fmt,
-    online_recognition,
-    pb_map,
-    train_and_map,
+    learn,
 )
 from dpmpb.model import Model
-from dpmpb.online import fit_pb
 from dpmpb.plots import plot_series
 from dpmpb.tasks import task_config, wheeled
 
@@ -379,41 +375,22 @@ def run(exp: Experiment) -> None:
     config.train.epochs, config.train.select_epochs = size.epochs, size.select_epochs
     floors = wheeled.CONDITIONS
 
-    exp.step(f"collecting {size.episodes} random-motion episodes of {size.steps} steps on each floor")
-    dataset = collect_conditions(exp, ENTRY, config, floors, size.episodes, size.steps, policy=random_moves)
-    exp.step("training (structure selection, then the final mean-variance network)")
-    model = train_and_map(exp, dataset, config)
-
-    exp.step("fitting the PB of the unseen hall floor with W frozen")
-    unseen = collect_conditions(
+    learned = learn(
         exp,
         ENTRY,
         config,
+        floors,
         wheeled.UNSEEN,
-        size.unseen_episodes,
+        size.episodes,
         size.steps,
-        exp.out / "unseen",
-        seed_offset=50_000,
+        size.unseen_episodes,
+        size.online_steps,
         policy=random_moves,
+        what="floor",
     )
-    p_hall, _ = fit_pb(model, unseen)
+    model, p_hall = learned.model, learned.p_unseen["hall"]
     exp.record(unseen_hall=between_neighbours(model, p_hall, "room", "corridor"))
-
-    exp.step("online recognition of a new episode of each floor")
-    held = collect_conditions(
-        exp, ENTRY, config, floors, 1, size.online_steps, exp.out / "held_out", seed_offset=70_000, policy=random_moves
-    )
-    figures, trajectories = online_recognition(exp, model, held)
-    exp.record(**figures)
-    pb_map(
-        exp,
-        model,
-        "pb",
-        trajectories,
-        [("hall (unseen)", p_hall)],
-        title="wheeled: PB of each episode, online trajectories (-traj), unseen hall",
-    )
-    online_p = {cls: traj[-1] for cls, traj in trajectories}
+    online_p = learned.online_p
 
     exp.step(f"stable backing after a rotation: {size.trials} trials per method")
     stable_backing(exp, model, size, online_p["room"], online_p["corridor"])
