@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import ctypes.util
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
+if ctypes.util.find_library("EGL"):  # headless offscreen rendering (Debian libegl1 libegl-mesa0; scripts/test.sh)
+    os.environ.setdefault("MUJOCO_GL", "egl")
 
 import pytest
 

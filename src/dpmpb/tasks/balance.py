@@ -54,6 +54,7 @@ import mujoco
 import numpy as np
 
 from dpmpb.errors import ConfigError
+from dpmpb.tasks._mujoco import Rendering
 
 CONTROL_PERIOD = 0.2
 """Seconds per env step (the paper's 5 Hz)."""
@@ -209,7 +210,7 @@ def ankle_targets(lean_pitch: float = 0.0, lean_roll: float = 0.0) -> np.ndarray
     return L_STAND + MOMENT_ARM * (-_SIGNS[:, 0] * lean_pitch + _SIGNS[:, 1] * lean_roll)
 
 
-class BalanceEnv(gym.Env):
+class BalanceEnv(Rendering, gym.Env):
     """The standing humanoid in one condition; one step holds the targets l_ref for CONTROL_PERIOD seconds.
 
     `reset()` starts standing at rest holding l_ref = L_STAND (or `options={"l_ref": (8,)}`); `info["z_stand"]`
@@ -220,6 +221,7 @@ class BalanceEnv(gym.Env):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": round(1 / CONTROL_PERIOD)}
+    RENDER_SIZE = (480, 480)
 
     def __init__(self, condition: str = DEFAULT_CONDITION, render_mode: str | None = None):
         self.condition = Condition.parse(condition)
@@ -245,7 +247,6 @@ class BalanceEnv(gym.Env):
         self._settled: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._pushes: list[list[Any]] = []  # [body id, force (3,), physics steps left]
         self._z_stand = np.zeros(2)
-        self._renderer: mujoco.Renderer | None = None
 
     # -- gymnasium API -----------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -288,23 +289,11 @@ class BalanceEnv(gym.Env):
         reward = -float(np.linalg.norm(obs[:2] - self._z_stand))
         return obs, reward, fallen, False, self._info(fallen)
 
-    def render(self):
-        """An RGB image (480 x 480) of the robot seen from the front left, for `render_mode="rgb_array"`."""
-        if self.render_mode != "rgb_array":
-            return None
-        if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, 480, 480)
-        camera = mujoco.MjvCamera()
+    def _camera(self) -> mujoco.MjvCamera:
+        camera = mujoco.MjvCamera()  # seen from the front left
         camera.lookat[:] = (0.0, 0.0, 0.5)
         camera.distance, camera.azimuth, camera.elevation = 2.2, 135.0, -15.0
-        self._renderer.update_scene(self.data, camera)
-        return self._renderer.render()
-
-    def close(self):
-        """Release the renderer."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        return camera
 
     def push(self, force, duration: float = PUSH_DURATION, body: str | None = None) -> None:
         """Push `body` (default the waist) with `force` (N, world, 3-vector) for `duration` s from the next step."""

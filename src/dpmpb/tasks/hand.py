@@ -54,6 +54,7 @@ import numpy as np
 from gymnasium import spaces
 
 from dpmpb.errors import ConfigError
+from dpmpb.tasks._mujoco import Rendering
 
 CONDITIONS = ("none", "hammer", "hammer_s", "cylinder", "gripper", "ball")
 UNSEEN = ("cylinder_l",)
@@ -222,7 +223,7 @@ def build_model(condition: str) -> mujoco.MjModel:
     return spec.compile()
 
 
-class FlexibleHandEnv(gymnasium.Env):
+class FlexibleHandEnv(Rendering, gymnasium.Env):
     """The flexible hand as a Gymnasium environment; see the module docstring for signals and conditions.
 
     `info` holds `condition`, `time` (s), `l_ref` (the 8 clipped muscle targets, m, relative like `l`),
@@ -264,7 +265,6 @@ class FlexibleHandEnv(gymnasium.Env):
         self._push_body = self._default_push_body
         self._push_force = np.zeros(3)
         self._push_steps = 0
-        self._renderer: mujoco.Renderer | None = None
         # Physical bounds: tendon excursions stay within 0.1 m, tensions within the actuators' force ranges, the
         # wrist within its (soft) limits plus a margin; 1000 N is far above any contact force a grasp produces.
         wrist = m.jnt_range[[m.joint(name).id for name in WRIST]]
@@ -352,20 +352,8 @@ class FlexibleHandEnv(gymnasium.Env):
         self._push_force = np.asarray(force, dtype=float).reshape(3)
         self._push_steps = max(1, round(duration / self.model.opt.timestep))
 
-    def render(self):
-        """An RGB image (480, 640, 3) from the side camera, in `rgb_array` mode; None otherwise."""
-        if self.render_mode != "rgb_array":
-            return None
-        if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, 480, 640)
-        self._renderer.update_scene(self.data, camera="side")
-        return self._renderer.render()
-
-    def close(self) -> None:
-        """Free the renderer."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+    def _camera(self) -> str:
+        return "side"
 
 
 def make(condition: str = DEFAULT_CONDITION, **kwargs: Any) -> FlexibleHandEnv:

@@ -56,6 +56,7 @@ import numpy as np
 from gymnasium import spaces
 
 from dpmpb.errors import ConfigError
+from dpmpb.tasks._mujoco import Rendering
 
 FLOORS = {"room": 0.9, "corridor": 0.15, "hall": 0.4}
 """Floor sliding friction coefficient per condition."""
@@ -114,7 +115,7 @@ def _wrap(angle):
     return np.angle(np.exp(1j * np.asarray(angle)))
 
 
-class WheeledBaseEnv(gymnasium.Env):
+class WheeledBaseEnv(Rendering, gymnasium.Env):
     """The caster base as a Gymnasium environment; see the module docstring for signals, conditions, scenarios.
 
     Args:
@@ -157,7 +158,6 @@ class WheeledBaseEnv(gymnasium.Env):
         self._push_force = np.zeros(3)
         self._push_body = self._base
         self._push_steps = 0
-        self._renderer: mujoco.Renderer | None = None
         self._last_w = np.zeros(2)
         self.observation_space = spaces.Box(
             -OBS_LIMIT.astype(np.float32), OBS_LIMIT.astype(np.float32), dtype=np.float32
@@ -299,20 +299,8 @@ class WheeledBaseEnv(gymnasium.Env):
         self._push_force = np.asarray(force, dtype=float).reshape(3)
         self._push_steps = max(1, round(duration / self.model.opt.timestep))
 
-    def render(self):
-        """An RGB image (480, 640, 3) from a camera that follows the base, in `rgb_array` mode; None otherwise."""
-        if self.render_mode != "rgb_array":
-            return None
-        if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, 480, 640)
-        self._renderer.update_scene(self.data, camera="track")
-        return self._renderer.render()
-
-    def close(self) -> None:
-        """Free the renderer."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+    def _camera(self) -> str:
+        return "track"  # follows the base
 
 
 def make(condition: str = DEFAULT_CONDITION, **kwargs: Any) -> WheeledBaseEnv:
