@@ -26,6 +26,7 @@ from dpmpb.experiments.common import (
     between_neighbours,
     fmt,
     learn,
+    network_text,
 )
 from dpmpb.model import Model
 from dpmpb.plots import plot_series
@@ -274,12 +275,7 @@ def run(exp: Experiment) -> None:
     r = exp.results
     axes = r["pb_axes"]
     e, ratio = r["e_z"], r["e_z_ratio"]
-    exp.text(
-        f"Network: {r['structure']} (L_n: {', '.join(f'{k} {v:.3f}' for k, v in r['losses'].items())}; the paper: "
-        "L_1..4 = 0.045, 0.018, 0.047, 0.296, STM with L_thre = 0.2), trained on "
-        f"{r['train_episodes']} episodes ({r['train_steps']} steps); final loss {fmt(r['final_loss'])} (the paper: "
-        f"0.051), validation loss {fmt(r['val_loss'])} against {fmt(r['no_change_loss'])} for predicting no change."
-    )
+    exp.text(network_text(r, "L_1..4 = 0.045, 0.018, 0.047, 0.296, STM with L_thre = 0.2", "0.051"))
     exp.text(
         "PB along the posture axes: R^2 of an affine map from p_k to (spine pitch, ankle offset) = "
         f"({fmt(axes['in_sample']['spine_pitch'])}, {fmt(axes['in_sample']['ankle_offset'])}); for a posture left "

@@ -282,6 +282,20 @@ def between_neighbours(model: Model, p: np.ndarray, a: str, b: str) -> dict[str,
     return {"t": t, "nearest": near, "distance": dist, "pb": np.asarray(p).tolist()}
 
 
+def network_text(r: dict[str, Any], paper_losses: str, paper_final_loss: str = "") -> str:
+    """The report's paragraph on the trained network from `train_and_map`'s figures in `r`, beside the paper's.
+
+    `paper_losses`: the paper's L_n and structure decision; `paper_final_loss`: its final loss, where it gives one.
+    """
+    losses = ", ".join(f"{k} {v:.3f}" for k, v in r["losses"].items())
+    final = fmt(r["final_loss"]) + (f" (the paper: {paper_final_loss})" if paper_final_loss else "")
+    return (
+        f"Network: {r['structure']} (L_n: {losses}; the paper: {paper_losses}), trained on {r['train_episodes']} "
+        f"episodes ({r['train_steps']} steps); final loss {final}, validation loss {fmt(r['val_loss'])} against "
+        f"{fmt(r['no_change_loss'])} for predicting no change."
+    )
+
+
 def fmt(v: Any, digits: int = 3) -> str:
     """A figure for the report table."""
     if v is None:

@@ -28,6 +28,7 @@ from dpmpb.experiments.common import (
     between_neighbours,
     fmt,
     learn,
+    network_text,
 )
 from dpmpb.plots import plot_series
 from dpmpb.runtime import EpisodeLog, GymRobot, Runner, observed_costs
@@ -251,12 +252,7 @@ def run(exp: Experiment) -> None:
     )
 
     r = exp.results
-    exp.text(
-        f"Network: {r['structure']} (L_n: {', '.join(f'{k} {v:.3f}' for k, v in r['losses'].items())}; the paper: "
-        "L_1..5 = 0.093, 0.184, 0.212, 0.036, 0.468, STM), trained on "
-        f"{r['train_episodes']} episodes ({r['train_steps']} steps); final loss {fmt(r['final_loss'])}, validation "
-        f"loss {fmt(r['val_loss'])} against {fmt(r['no_change_loss'])} for predicting no change."
-    )
+    exp.text(network_text(r, "L_1..5 = 0.093, 0.184, 0.212, 0.036, 0.468, STM"))
     exp.write(
         "Flexible hand: grasped-object recognition, contact detection, grasp keeping",
         [

@@ -37,6 +37,7 @@ from dpmpb.experiments.common import (
     between_neighbours,
     fmt,
     learn,
+    network_text,
 )
 from dpmpb.model import Model
 from dpmpb.plots import plot_series
@@ -397,13 +398,7 @@ def run(exp: Experiment) -> None:
 
     r = exp.results
     b = r["backing"]
-    exp.text(
-        f"Network: {r['structure']} (L_n: {', '.join(f'{k} {v:.3f}' for k, v in r['losses'].items())}; the paper: "
-        f"L_1 = 0.112, L_2 = 0.949, STM with L_thre = 0.3), trained on {r['train_episodes']} episodes "
-        f"({r['train_steps']} steps); final loss {fmt(r['final_loss'])} (the paper: -0.040, a negative "
-        f"log-likelihood), validation loss {fmt(r['val_loss'])} against {fmt(r['no_change_loss'])} for predicting "
-        "no change."
-    )
+    exp.text(network_text(r, "L_1 = 0.112, L_2 = 0.949, STM with L_thre = 0.3", "-0.040, a negative log-likelihood"))
     hall = r["unseen_hall"]
     exp.text(
         f"Unseen hall floor (friction {wheeled.FLOORS['hall']}, between the room's {wheeled.FLOORS['room']} and the "
