@@ -6,11 +6,10 @@ import pytest
 
 from dpmpb.experiments import balance, run_experiment
 
-KNOWN_FAILURES = ("PB is not organised along spine_pitch", "DPMPB control")
-"""Orderings that do not hold in this body, measured and explained in the experiment's report: spine pitch acts on
-the ankles like a small ankle offset (one linear map cannot separate them), and a PD tuned over both gain signs
-damps the sway better than DPMPB. A change that makes one of them hold fails `test_only_the_known_orderings_fail`
-on purpose: then update this list and the report."""
+KNOWN_FAILURES = ("DPMPB control",)
+"""Orderings that do not hold in this body, measured and explained in the experiment's report and config: a tuned
+PD damps the sway better than DPMPB (whose model mispredicts the first steps after the unobserved push). A change
+that makes them hold fails `test_only_the_known_orderings_fail` on purpose: then update this list and the report."""
 
 
 @pytest.fixture(scope="module")
@@ -39,12 +38,12 @@ def test_pb_is_organised_by_posture(quick):
     _, r, _ = quick
     axes = r["pb_axes"]
     assert r["pb_consistency"]["silhouette"] > 0.5 and r["pb_consistency"]["loo_accuracy"] > 0.9
-    # Ankle offset is a linear axis of PB, far above what shuffled labels give.
-    assert axes["in_sample"]["ankle_offset"] > 0.8 > axes["shuffled_p95"]["ankle_offset"] + 0.3
-    assert axes["left_out"]["ankle_offset"] > 0.7
-    # Spine pitch is ordered at each ankle offset, and PB follows the lean the two postures amount to.
+    # Spine pitch and ankle offset are linear axes of PB, far above what shuffled labels give (measured 0.9998 and
+    # 0.9994 against about 0.34), and the map carries over to a posture left out of the fit.
+    for axis in ("spine_pitch", "ankle_offset"):
+        assert axes["in_sample"][axis] > 0.9 > axes["shuffled_p95"][axis] + 0.3
+        assert axes["left_out"][axis] > 0.8
     assert axes["within_offset"] > 0.9 > axes["within_offset_shuffled_p95"] + 0.2
-    assert axes["standing_zmp"] > 0.8
     assert r["online_accuracy"] >= 0.5
 
 
@@ -62,4 +61,4 @@ def test_only_the_known_orderings_fail(quick):
     _, r, problems = quick
     assert problems == balance.check(r)
     assert sorted(p for p in problems if not p.startswith(KNOWN_FAILURES)) == []
-    assert any(p.startswith("PB is not organised along spine_pitch") for p in problems)
+    assert any(p.startswith("DPMPB control") and "full grid" in p for p in problems)

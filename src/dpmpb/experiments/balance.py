@@ -50,7 +50,7 @@ class Sizes:
 
 
 FULL = Sizes(4, 300, 300, 60, 300, ("sp0_ao0", "sp+5_ao-5", "sp-5_ao+5", "sp+5_ao+5"), 5)
-QUICK = Sizes(3, 160, 50, 30, 160, ("sp0_ao0",), 3)
+QUICK = Sizes(3, 160, 50, 50, 160, ("sp0_ao0",), 3)
 
 WARMUP = 10
 """Rows of standing at rest fed to the LSTM before the push (2 s; the trainer's burn-in is 5 steps)."""
@@ -117,8 +117,9 @@ def posture_axes(pb: np.ndarray, labels: list[str], seed: int = 0) -> dict:
             sp[r] = sp[rng.permutation(r)]
         return sp
 
-    # What the body lets PB see: both postures act on the ankles as a lean offset (their standing z, f, l lie on one
-    # line: sp+5 stands like ao+0.8), so the standing ZMP of the posture is the one-number summary to compare with.
+    # The standing ZMP of the posture: the lean both postures amount to, the one-number summary PB would follow if
+    # the body could not tell them apart (without the ankles' passive stiffness their standing z, f, l lie on one
+    # line: sp+5 stands exactly like ao+0.8).
     z_stand = {c: float(balance.make(c).reset(seed=0)[1]["z_stand"][0]) for c in dict.fromkeys(labels)}
     zs = np.asarray([z_stand[c] for c in labels])[:, None]
     return {
@@ -236,6 +237,7 @@ def push_recovery(exp: Experiment, model: Model, size: Sizes, online_p: dict[str
         ],
         exp.out / "zmp_after_push.png",
         title=f"balance: ZMP after a 0.2 s push on the waist ({cond})",
+        xlabel="time from the start of the push (s)",
     )
     exp.figure(path, f"z_x after the push in {cond}: no control, DPMPB (online p), tuned PDs, the paper's PD gains")
 
@@ -285,10 +287,11 @@ def run(exp: Experiment) -> None:
         f"{fmt(axes['shuffled_p95']['ankle_offset'])}). Spine pitch from a map fitted at each ankle offset: R^2 "
         f"{fmt(axes['within_offset'])} (shuffled within each offset: 95th percentile "
         f"{fmt(axes['within_offset_shuffled_p95'])}); the posture's standing ZMP: R^2 {fmt(axes['standing_zmp'])}. "
-        "In this body both postures act on the ankles as a lean offset: their standing z, f and l lie on one line "
-        "(sp+5 stands like ao+0.8) and the sway is the same, so PB lays the nine postures out along that offset, "
-        "spine pitch ordered within each ankle offset but along nearly the same direction as the offset; one "
-        "linear map cannot tell 5 deg of spine pitch from 0.8 deg of ankle offset."
+        "Both postures lean the body, but differently: the muscles carry a spine pitch's lean (tensions change with "
+        "the ZMP), the ankles' passive stiffness carries an ankle offset's (the ZMP moves, the tensions hardly do). "
+        "That is what lets PB lay the nine postures out on two axes; without the passive stiffness their standing z, "
+        "f and l lie on one line (sp+5 stands like ao+0.8) and PB orders them along that one lean (spine pitch R^2 "
+        "0.03 in a full run)."
     )
     soft = r["unseen_soft"]
     exp.text(

@@ -2,12 +2,13 @@
 
 The robot (MuJoCo, `assets/balance.xml`): a 28 kg body, 1.2 m tall, standing on two feet (0.32 x 0.10 m soles,
 0.18 m apart). The waist and the legs are one rigid piece on a free joint; a torso sits on a stiff, springy spine
-pitch joint; each foot hangs on a two-axis ankle (pitch, roll) without a motor. Eight ankle muscles, four per
+pitch joint; each foot hangs on a two-axis ankle (pitch, roll) without a motor, its pitch held a little by a
+passive stiffness (ligaments, `ANKLE_STIFFNESS`) that rests in the foot's true flat pose. Eight ankle muscles, four per
 foot (front/back x inner/outer), hold the ankles. Each is a fixed tendon (4 cm moment arm about both ankle axes,
 so front/back and inner/outer muscles are antagonists) driven by a position actuator: a series-elastic spring
 that only pulls, towards a rest length that follows the target l_ref through a first-order lag (0.15 s). All
 muscles are pre-tensioned, so standing is a co-contraction and the body is compliant: pushed, it sways forward
-and back at about 0.85 Hz and rings for seconds. Sideways the two ankles lock the rigid legs, so z_y moves only
+and back at about 1.0 Hz and rings for seconds. Sideways the two ankles lock the rigid legs, so z_y moves only
 by millimetres. The control period is 0.2 s (5 Hz, the paper's): 30 steps = 6 s.
 
 Signals (observation = [z, f, l], action = l_ref; float32):
@@ -22,22 +23,26 @@ right foot, "in" its medial side).
 Conditions, named `sp<spine pitch>_ao<ankle offset>[_soft]` in degrees (`condition_name`):
     spine pitch theta_sp in {-5, 0, +5}: the torso leans forward (+) or back, moving the centre of mass.
     ankle pitch offset theta_ao in {-5, 0, +5}: a calibration deviation; the muscle-length-to-ankle-angle relation
-        is shifted, so the same muscle lengths hold the shank theta_ao further forward (+).
+        is shifted, so the same muscle lengths hold the shank theta_ao further forward (+), where the ankles'
+        passive stiffness (at rest in the true flat pose) carries the lean.
     "_soft": soft soles (a springy sole joint under each foot, in series with the ankle); default hard (rigid).
 CONDITIONS: the nine hard-sole combinations "sp-5_ao-5" ... "sp0_ao0" ... "sp+5_ao+5" (the paper's simulation).
 UNSEEN: "sp+2.5_ao0" (between trained postures) and "sp0_ao0_soft" (the other sole). Any angles in [-5, 5] can
 be named, e.g. "sp-2.5_ao+2.5_soft".
 
 Phenomenon. With the same l_ref the condition changes the standing state and the response: 5 deg of ankle offset
-move the standing ZMP by 6.9 cm, the lengths by 1.7 mm and the front/back tensions by 60 N; 5 deg of spine pitch
-move the ZMP by 1.1 cm and the tensions by 10 N; soft soles make the sway slower (0.67 Hz) and longer-lasting.
+move the standing ZMP by 4.8 cm while the muscles' tensions and lengths hardly change (2 N, 0.06 mm: the ligaments
+carry the lean); 5 deg of spine pitch move the ZMP by 1.0 cm and the front/back tensions by 7 N each way (the
+muscles carry it). So the two postures leave different signatures in (z, f, l), which PB can lay out on two axes;
+without the ligaments both would be the same lean offset (sp+5 would stand exactly like ao+0.8). Soft soles make
+the sway slower (0.83 Hz) and longer-lasting.
 A 0.2 s forward push on the waist (`push`, PUSH_FORCE) makes z_x swing by 4 cm and ring; the paper's error
 E_z = sum over 30 steps of |z_x - z_x_ref| measures the recovery (`push_trial`). l_ref sets the ankle torque and
 so the ZMP, but through the muscles' lag and non-minimum-phase: relaxing the muscles that hold the ZMP forward
 moves it back at once, then the body tips forward and brings it further forward. `PDPolicy` is the paper's PD
-baseline on the ZMP and `tune_pd` tunes it on seeded push trials: the paper's gains (0.03, 0.1) change E_z by a
-few per cent, the lag turning their derivative action into stiffness; gains tuned over both signs (relaxing the
-ankles in time with the sway) cut it to about 0.4 of no control.
+baseline on the ZMP and `tune_pd` tunes it on seeded push trials: the paper's gains (0.03, 0.1) cut E_z to about
+0.75 of no control, the lag turning their derivative action into stiffness; tuned gains (kp 0.4, kd -0.1: relaxing
+the ankles in time with the sway) cut it to about 0.3.
 """
 
 from __future__ import annotations
@@ -75,7 +80,8 @@ REST_LENGTH = 0.30
 """Muscle path length with the ankles at their calibrated zero, metres."""
 STIFFNESS = 36000.0
 """Muscle (series-elastic tendon) stiffness, N/m: the eight give the ankles 3.1 times the stiffness that gravity
-takes away (m g h = 147 N m/rad), so the body stands on its muscles alone, compliantly."""
+takes away (m g h = 147 N m/rad), so the body stands on its muscles (and a little on the ankles' passive
+stiffness, `ANKLE_STIFFNESS`), compliantly."""
 DAMPING = 900.0
 """Muscle damping, N s/m: a sway damping ratio of about 0.1, so a push rings for a few seconds."""
 LAG = 0.15
@@ -93,6 +99,11 @@ L_MIN = L_STAND - L_RANGE
 L_MAX = L_STAND + L_RANGE
 """Upper bound of l_ref, metres."""
 
+ANKLE_STIFFNESS = 70.0
+"""Passive rotational stiffness of each ankle pitch joint (ligaments, joint capsule), N m/rad, at rest in the
+foot's true flat pose. It is what tells a calibration deviation from a posture: with an ankle offset the muscles
+hold the joint away from that rest and the ligaments carry part of the lean, so tensions and ZMP no longer change
+in proportion, as they do for a spine pitch. 70 N m/rad per ankle is about 30 % of the muscles' stiffness there."""
 SOFT_SOLE_STIFFNESS = 1000.0
 """Rotational stiffness of a soft sole about pitch and roll, N m/rad per foot (hard soles are rigid)."""
 SOFT_SOLE_DAMPING = 5.0
@@ -175,8 +186,12 @@ def build_model(condition: Condition) -> mujoco.MjModel:
     for side in "lr":
         # The calibration deviation: `ref` is the ankle angle at which the foot sits in its modelled (flat) pose,
         # while the muscle paths (fixed tendons) read the angle from zero. So the muscles see the flat foot turned
-        # by the offset and, holding their usual lengths, lean the shank forward by about as much.
-        spec.joint(f"ankle_pitch_{side}").ref = math.radians(condition.ankle_offset)
+        # by the offset and, holding their usual lengths, lean the shank forward. The ankle's passive stiffness
+        # rests at the true flat pose (springref = ref), so it resists that lean.
+        ankle = spec.joint(f"ankle_pitch_{side}")
+        ankle.ref = math.radians(condition.ankle_offset)
+        ankle.springref = ankle.ref
+        ankle.stiffness = [ANKLE_STIFFNESS, 0.0, 0.0]
         if condition.sole == "soft":
             for axis, direction in (("pitch", [0.0, 1.0, 0.0]), ("roll", [1.0, 0.0, 0.0])):
                 joint = spec.body(f"sole_{side}").add_joint(

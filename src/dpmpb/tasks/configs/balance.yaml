@@ -28,13 +28,17 @@ online:
 
 control:
   # Tuned on the push-recovery trials (full run's model, class-centroid and online p, TUNE seeds 0-4, pushes forward
-  # and backward; confirmed on the EVAL seeds). E_z forward, online p (the paper's protocol), 4 postures: 0.092 on the
-  # eval seeds (the paper's loss at horizon 15, weights 0.02, gamma_max 1, plain gradient: 0.107), under the PD tuned
-  # over kp, kd >= 0 (0.099) but not the PD tuned over both signs (0.082). What bounds it is the model: trained on
-  # random motion without external forces, it mispredicts the free sway just after a push (one-step z_x error about
-  # 40 and 24 mm on the 1st and 2nd steps, under 2 mm later), so the first predicted ZMP, the one most wrong, is left
-  # out of the target term (start: 1). 1-5 ms per step.
-  horizon: 10                                # 2 s: under two sway periods (about 1.2 s)
+  # and backward; confirmed on the EVAL seeds). E_z forward, online p (the paper's protocol), 4 postures, eval seeds:
+  # 0.094 against 0.238 without control and 0.178 with the paper's PD gains, but above a tuned PD (0.086 over kp,
+  # kd >= 0; 0.075 over both signs). Retried on this body (horizon 6-15, smoothness 0-1, ||u|| 0-0.1, 30 epochs,
+  # gamma_max 0.5, plain gradient; sp0_ao0 and sp-5_ao+5, centroid p): 0.096-0.117 on the tune seeds against 0.098
+  # for this setting, none near the tuned PD. What bounds it is the model: trained on random motion without external
+  # forces, it mispredicts the free sway just after a push (one-step z_x error about 40 and 24 mm on the 1st and 2nd
+  # steps, under 2 mm later), so the first predicted ZMP, the one most wrong, is left out of the target term
+  # (start: 1). Random pushes in the training data made it worse (0.1 per step, up to 8 or 15 N: 0.103, 0.112) or
+  # made z unpredictable (up to 25 N, before the ankles had passive stiffness: L_n 0.29, z left the outputs).
+  # 1-5 ms per step.
+  horizon: 10                                # 2 s: two sway periods (about 1.0 s)
   n_batch: 8
   n_epoch: 15
   gamma_max: 2.0
