@@ -73,7 +73,8 @@ def plot_pb(
     ax.set_xlabel(f"{kind} 1")
     ax.set_ylabel(f"{kind} 2" if pb.shape[1] > 1 else "")
     ax.set_title(title)
-    ax.legend(fontsize=7, loc="best")
+    # Outside the axes: inside, with many classes and trajectories, it hides some of the points it names.
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     ax.grid(alpha=0.3)
     return _save(fig, path)
 
@@ -85,10 +86,12 @@ def plot_series(
     title: str = "",
     hlines: Sequence[tuple[int, float, str]] = (),
     vlines: Sequence[float] = (),
+    xlabel: str = "step",
 ) -> Path:
-    """Stacked time plots: `panels` = [(y label, [(line label, values (T,) or (T, d)), ...]), ...].
+    """Stacked time plots: `panels` = [(y label, [(line label, values (T,) or (T, d)), ...]), ...] over `t`.
 
-    `hlines`: (panel index, y, label) reference lines, e.g. an anomaly threshold; `vlines`: marked times.
+    `hlines`: (panel index, y, label) reference lines, e.g. an anomaly threshold; `vlines`: marked times; `xlabel`:
+    what `t` counts.
     """
     fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 1.9 * len(panels) + 0.6), sharex=True, squeeze=False)
     for ax, (ylabel, lines) in zip(axes[:, 0], panels, strict=True):
@@ -108,7 +111,7 @@ def plot_series(
     for x in vlines:
         for ax in axes[:, 0]:
             ax.axvline(x, color="0.4", lw=0.8, ls=":")
-    axes[-1, 0].set_xlabel("step")
+    axes[-1, 0].set_xlabel(xlabel)
     if title:
         fig.suptitle(title)
     return _save(fig, path)
