@@ -44,6 +44,7 @@ def test_pb_is_organised_by_posture(quick):
         assert axes["in_sample"][axis] > 0.9 > axes["shuffled_p95"][axis] + 0.3
         assert axes["left_out"][axis] > 0.8
     assert axes["within_offset"] > 0.9 > axes["within_offset_shuffled_p95"] + 0.2
+    assert axes["standing_zmp"] > 0.8
     assert r["online_accuracy"] >= 0.5
 
 
