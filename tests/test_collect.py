@@ -31,7 +31,23 @@ def test_random_walk_steps_are_bounded_and_it_explores():
     assert np.corrcoef(u[:-1, 0], u[1:, 0])[0, 1] > 0.9
 
 
-@pytest.mark.parametrize("kind, step, match", [("brownian", 0.1, "uniform' or 'walk"), ("walk", 2.0, "--step")])
+def test_held_draws_change_at_the_given_rate_and_stay_unpredictable():
+    policy = random_motion(CFG, "hold", step=0.3, seed=2)
+    u = np.stack([policy(None, k) for k in range(5000)])
+    assert u.min() >= -1 and u.max() <= 1 and u.min() < -0.95 and u.max() > 0.95
+    changed = np.any(np.diff(u, axis=0) != 0, axis=1)
+    assert abs(changed.mean() - 0.3) < 0.03
+    # The best one-step prediction (a mix of the last command and the mean) errs by step * (2 - step) of the
+    # variance: the command stays unpredictable enough for structure selection to leave it out of the outputs.
+    x = u[:, 0]
+    err = x[1:] - (0.7 * x[:-1] + 0.3 * x.mean())
+    assert abs(err.var() / x.var() - 0.3 * 1.7) < 0.05
+
+
+@pytest.mark.parametrize(
+    "kind, step, match",
+    [("brownian", 0.1, "'uniform', 'hold' or 'walk'"), ("walk", 2.0, "--step"), ("hold", 0, "--step")],
+)
 def test_bad_motion_options(kind, step, match):
     with pytest.raises(ConfigError, match=match):
         random_motion(CFG, kind, step)

@@ -516,8 +516,18 @@ def collect(
     config: Annotated[
         Path | None, typer.Option(help="Config (signals, env mapping); built-in robots have one.")
     ] = None,
-    motion: Annotated[str, typer.Option(help="Random motion: 'uniform' draws or a bounded random 'walk'.")] = "uniform",
-    step: Annotated[float, typer.Option(help="Random walk / keyboard step, as a fraction of each range.")] = 0.1,
+    motion: Annotated[
+        str,
+        typer.Option(
+            help="Random motion: 'uniform' draws, 'hold' (draws held for random durations) or a bounded random 'walk'."
+        ),
+    ] = "uniform",
+    step: Annotated[
+        float,
+        typer.Option(
+            help="walk / keyboard: step as a fraction of each range; hold: probability of a new draw per step."
+        ),
+    ] = 0.1,
     teach: Annotated[
         str | None, typer.Option(help="Teaching instead of random motion: 'keyboard' or pkg.module:policy.")
     ] = None,

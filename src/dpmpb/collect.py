@@ -1,7 +1,8 @@
 """Data collection: random motion or teaching, recorded by the run time into `DATA/<condition>/<episode>.parquet`.
 
-Random motion (the paper's (1)) draws inside each control range: `uniform` draws a new command every step, `walk`
-is a bounded random walk whose steps are `step` times the range. Teaching (the paper's (2)) is a callable policy
+Random motion (the paper's (1)) draws inside each control range: `uniform` draws a new command every step, `hold`
+keeps each uniform draw for a random number of steps (a new one with probability `step` at each step), `walk` is a
+bounded random walk whose steps are `step` times the range. Teaching (the paper's (2)) is a callable policy
 (`package.module:callable`) or a person at the keyboard.
 """
 
@@ -30,19 +31,33 @@ def control_bounds(config: Config) -> tuple[np.ndarray, np.ndarray]:
 
 
 def random_motion(config: Config, kind: str = "uniform", step: float = 0.1, seed: int = 0) -> Policy:
-    """A random-motion policy inside the control ranges: `uniform` draws, or a bounded random `walk`.
+    """A random-motion policy inside the control ranges: `uniform` draws, held draws (`hold`) or a random `walk`.
 
-    The walk reflects at the range's ends, so it keeps exploring instead of sticking to a bound.
+    `hold`: a new uniform draw with probability `step` at each step (held for 1 / `step` steps on average), so the
+    data also shows the robot settling under a constant command, between the jumps. The next command stays
+    unpredictable: the best one-step prediction, `(1 - step) * u[t-1] + step * mean`, still errs by `step * (2 -
+    step)` of a uniform draw's variance (0.51 at 0.3), so structure selection keeps it out of the outputs (an STM)
+    for `step` well above 0.11 at the paper's L_thre = 0.2. `walk`: steps of `step` times the range, reflected at
+    the range's ends, so it keeps exploring instead of sticking to a bound.
     """
     lo, hi = control_bounds(config)
     rng = np.random.default_rng(seed)
     if kind == "uniform":
         return lambda s, k: rng.uniform(lo, hi)
-    if kind != "walk":
-        raise ConfigError(f"--motion must be 'uniform' or 'walk', got {kind!r}")
+    if kind not in ("walk", "hold"):
+        raise ConfigError(f"--motion must be 'uniform', 'hold' or 'walk', got {kind!r}")
     if not 0 < step <= 1:
-        raise ConfigError(f"--step must be in (0, 1] (a fraction of each control range), got {step}")
+        raise ConfigError(
+            f"--step must be in (0, 1] (walk: a fraction of each control range; hold: the probability of a new "
+            f"draw per step), got {step}"
+        )
     u = rng.uniform(lo, hi)
+
+    def hold(s: np.ndarray, k: int) -> np.ndarray:
+        nonlocal u
+        if k > 0 and rng.random() < step:
+            u = rng.uniform(lo, hi)
+        return u.copy()
 
     def walk(s: np.ndarray, k: int) -> np.ndarray:
         nonlocal u
@@ -51,7 +66,7 @@ def random_motion(config: Config, kind: str = "uniform", step: float = 0.1, seed
         u = np.where(u < lo, 2 * lo - u, u)
         return np.clip(u, lo, hi)
 
-    return walk
+    return hold if kind == "hold" else walk
 
 
 def load_policy(entry: str, config: Config) -> Policy:

@@ -31,7 +31,9 @@ def test_the_report_has_the_figures(quick):
 def test_structure_selection_gives_the_papers_stm(quick):
     _, r, _ = quick
     assert r["structure"] == "STM" and r["outputs"] == ["z", "f", "l"]
-    assert r["losses"]["l_ref"] > 0.5  # uniform random targets are unpredictable (the paper: 0.296 > L_thre 0.2)
+    # Held random draws stay unpredictable: the best one-step prediction errs by 0.3 * 1.7 = 0.51 of their variance
+    # (the paper: 0.296 > L_thre 0.2).
+    assert r["losses"]["l_ref"] > 0.4
 
 
 def test_pb_is_organised_by_posture(quick):

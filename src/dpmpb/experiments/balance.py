@@ -1,7 +1,8 @@
 """The balance experiment (the paper's "Balance Control of a Musculoskeletal Humanoid Considering Change in Shoes").
 
-1. Random motion of the eight ankle muscles in the nine postures (spine pitch x ankle offset, hard soles); train
-   with structure selection (the paper: l_ref is unpredictable, L_4 = 0.296 > L_thre = 0.2, so STM).
+1. Random motion of the eight ankle muscles in the nine postures (spine pitch x ankle offset, hard soles), uniform
+   draws held for random durations (HOLD); train with structure selection (the paper: l_ref is unpredictable,
+   L_4 = 0.296 > L_thre = 0.2, so STM).
 2. The PB map: is it organised along the two posture axes? A linear map from p_k recovers spine pitch and ankle
    offset (R^2 per axis, in-sample and for a posture left out of the fit) against the same map with shuffled
    labels; silhouette and leave-one-out accuracy by posture.
@@ -20,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dpmpb.collect import random_motion
 from dpmpb.control import Controller
 from dpmpb.experiments.common import (
     Experiment,
@@ -64,6 +66,11 @@ PAPER_PD = (0.03, 0.1)
 CONVENTIONAL_KP = (0.0, 0.03, 0.1, 0.2, 0.3, 0.4, 0.6, 0.8)
 CONVENTIONAL_KD = (0.0, 0.03, 0.1, 0.2, 0.4)
 """A PD of the usual signs: both gains move the ZMP towards its reference (the paper's (0.03, 0.1) among them)."""
+HOLD = 0.3
+"""Random motion: the probability of a new uniform draw of l_ref at each step (`random_motion`'s "hold"). Full runs,
+E_z with DPMPB (online p): a new draw every step, as the paper's simulation, 0.094 and 0.090 (experiment seeds 0,
+1); held draws 0.086 and 0.090 (0.082-0.086 at 0.2-0.5, and with 8 episodes per posture); the PD tuned over kp, kd
+>= 0 0.086 throughout. Random pushes while recording made it worse (0.106 and 0.111)."""
 SHUFFLES = 500
 """Label permutations for the chance level of the PB-to-posture map."""
 
@@ -249,10 +256,21 @@ def run(exp: Experiment) -> None:
     config.train.epochs, config.train.select_epochs = size.epochs, size.select_epochs
     conditions = balance.CONDITIONS
 
-    # Uniform draws, as the paper's simulation: l_ref changes unpredictably every step, so it drops out of the
-    # output (STM). A 30 % random walk makes l_ref predictable enough for a borderline CTM (the robot's author).
+    # Random motion as the paper's simulation, but each uniform draw held for a random number of steps (HOLD): l_ref
+    # stays unpredictable, so it drops out of the output (STM), and the data shows the body swaying freely and
+    # settling under a constant command, which is what the recovery from a push consists of.
     learned = learn(
-        exp, ENTRY, config, conditions, balance.UNSEEN, size.episodes, size.steps, 2, size.online_steps, what="posture"
+        exp,
+        ENTRY,
+        config,
+        conditions,
+        balance.UNSEEN,
+        size.episodes,
+        size.steps,
+        2,
+        size.online_steps,
+        policy=lambda seed: random_motion(config, "hold", HOLD, seed),
+        what="posture",
     )
     model, p_unseen = learned.model, learned.p_unseen
     exp.record(pb_axes=posture_axes(model.pb, model.episode_classes, exp.seed))
@@ -277,7 +295,10 @@ def run(exp: Experiment) -> None:
     r = exp.results
     axes = r["pb_axes"]
     e, ratio = r["e_z"], r["e_z_ratio"]
-    exp.text(network_text(r, "L_1..4 = 0.045, 0.018, 0.047, 0.296, STM with L_thre = 0.2", "0.051"))
+    exp.text(
+        network_text(r, "L_1..4 = 0.045, 0.018, 0.047, 0.296, STM with L_thre = 0.2", "0.051")
+        + f" Random motion: uniform draws of l_ref, each held until a new one (probability {HOLD:g} per step)."
+    )
     exp.text(
         "PB along the posture axes: R^2 of an affine map from p_k to (spine pitch, ankle offset) = "
         f"({fmt(axes['in_sample']['spine_pitch'])}, {fmt(axes['in_sample']['ankle_offset'])}); for a posture left "

@@ -28,15 +28,15 @@ online:
 
 control:
   # Tuned on the push-recovery trials (full run's model, class-centroid and online p, TUNE seeds 0-4, pushes forward
-  # and backward; confirmed on the EVAL seeds). E_z forward, online p (the paper's protocol), 4 postures, eval seeds:
-  # 0.094 against 0.238 without control and 0.178 with the paper's PD gains, but above a tuned PD (0.086 over kp,
-  # kd >= 0; 0.075 over both signs). Retried on this body (horizon 6-15, smoothness 0-1, ||u|| 0-0.1, 30 epochs,
-  # gamma_max 0.5, plain gradient; sp0_ao0 and sp-5_ao+5, centroid p): 0.096-0.117 on the tune seeds against 0.098
-  # for this setting, none near the tuned PD. What bounds it is the model: trained on random motion without external
-  # forces, it mispredicts the free sway just after a push (one-step z_x error about 40 and 24 mm on the 1st and 2nd
-  # steps, under 2 mm later), so the first predicted ZMP, the one most wrong, is left out of the target term
-  # (start: 1). Random pushes in the training data made it worse (0.1 per step, up to 8 or 15 N: 0.103, 0.112) or
-  # made z unpredictable (up to 25 N, before the ankles had passive stiffness: L_n 0.29, z left the outputs).
+  # and backward; confirmed on the EVAL seeds). E_z forward, online p (the paper's protocol), 4 postures, eval seeds,
+  # full runs of experiment seeds 0 and 1: 0.086 and 0.090 against 0.238 without control and 0.178 with the paper's
+  # PD gains, level with a tuned PD (0.086 over kp, kd >= 0) and above one tuned over both signs (0.075). Retried
+  # on the model trained on held random draws (horizon 10-15, smoothness 0.1-1, ||u|| 0-0.3, 8 or 16 candidates,
+  # 15 or 30 epochs, the first predicted ZMP in the target or not, squared norm; sp0_ao0 and sp-5_ao+5, centroid
+  # p): 0.084-0.089 on the tune seeds against 0.086 for this setting. What bounds it is the model: trained on random
+  # motion without external forces, it mispredicts the free sway just after a push (right after it, it predicts the
+  # ZMP back near its reference while it stays 30 mm forward), so the first predicted ZMP, the one most wrong, is
+  # left out of the target term (start: 1). Random pushes in the training data made it worse (0.106, 0.111).
   # 1-5 ms per step.
   horizon: 10                                # 2 s: two sway periods (about 1.0 s)
   n_batch: 8
