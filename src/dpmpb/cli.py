@@ -708,13 +708,13 @@ def control(
         rep.info("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in out.items()))
 
 
-def _run_experiment(task: str, output: Path, quick: bool, seed: int, as_json: bool) -> dict:
+def _run_experiment(task: str, output: Path, quick: bool, seed: int, as_json: bool, config: Path | None = None) -> dict:
     from rich.table import Table
 
     from dpmpb.experiments import run_experiment
 
     rep = _reporter(as_json)
-    results, problems = run_experiment(task, output, quick=quick, seed=seed, reporter=rep)
+    results, problems = run_experiment(task, output, quick=quick, seed=seed, reporter=rep, config=config)
     t = Table(title=f"{task} experiment ({results['seconds']:.0f} s): {output / 'report.md'}")
     t.add_column("figure")
     t.add_column("this run", justify="right")
@@ -737,10 +737,17 @@ def experiment(
     output: Annotated[Path | None, typer.Option("-o", "--output", help="Folder (default: runs/<task>).")] = None,
     quick: Annotated[bool, typer.Option(help="The small version (what CI runs).")] = False,
     seed: Annotated[int, typer.Option(help="Seed of every random choice.")] = 0,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="YAML replacing the task's config (start from DIR/config.yaml of a run; keep signals and env).",
+        ),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Run one of the paper's experiments end to end on its simulated robot: report.md, PNGs, results.json."""
-    _run_experiment(task, output or Path("runs") / task, quick, seed, as_json)
+    _run_experiment(task, output or Path("runs") / task, quick, seed, as_json, config)
 
 
 @app.command()

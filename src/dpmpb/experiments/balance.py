@@ -32,7 +32,7 @@ from dpmpb.experiments.common import (
 )
 from dpmpb.model import Model
 from dpmpb.plots import plot_series
-from dpmpb.tasks import balance, task_config
+from dpmpb.tasks import balance
 
 ENTRY = "dpmpb.tasks.balance:make"
 
@@ -252,7 +252,7 @@ def push_recovery(exp: Experiment, model: Model, size: Sizes, online_p: dict[str
 def run(exp: Experiment) -> None:
     """The whole experiment; figures into `exp.results`, the report into `exp.out`."""
     size = QUICK if exp.quick else FULL
-    config = task_config("balance")
+    config = exp.config()
     config.train.epochs, config.train.select_epochs = size.epochs, size.select_epochs
     conditions = balance.CONDITIONS
 

@@ -19,14 +19,16 @@ import numpy as np
 
 from dpmpb import pbspace
 from dpmpb.collect import collect, random_motion
-from dpmpb.config import Config
+from dpmpb.config import Config, load_config, save_config
 from dpmpb.data import Dataset, load_dataset
+from dpmpb.errors import ConfigError
 from dpmpb.fileio import atomic_write_text
 from dpmpb.model import Model
 from dpmpb.modelfile import save_model
 from dpmpb.online import OnlinePBUpdater, fit_pb, steps_to_recognize
 from dpmpb.plots import plot_pb
 from dpmpb.progress import Reporter
+from dpmpb.tasks import task_config
 from dpmpb.trainer import train
 
 
@@ -44,6 +46,8 @@ class Experiment:
     started: float = field(default_factory=time.perf_counter)
     collected: set[Path] = field(default_factory=set)
     """Dataset folders this run has written to (`collect_conditions` empties each before its first use)."""
+    config_file: Path | None = None
+    """A user's config replacing the task's shipped one (`config()`); None: `dpmpb/tasks/configs/<task>.yaml`."""
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -53,6 +57,40 @@ class Experiment:
     def data(self) -> Path:
         """The experiment's dataset folder."""
         return self.out / "data"
+
+    def config(self) -> Config:
+        """The task's config: the shipped one, or `config_file` (same signals and env mapping, other settings).
+
+        The config used is written to `out/config.yaml` and named in `results.json` ("config").
+        """
+        shipped = task_config(self.task)
+        if self.config_file is None:
+            config, source = shipped, f"dpmpb/tasks/configs/{self.task}.yaml"
+        else:
+            config, source = load_config(self.config_file), str(self.config_file)
+
+            def signals(c: Config) -> list[tuple[str, str, int]]:
+                return [(sig.name, sig.kind, sig.dim) for sig in c.signals]
+
+            env, env_shipped = (c.env.model_dump() if c.env else {} for c in (config, shipped))
+            keys = [k for k in env_shipped if env.get(k) != env_shipped[k]] + [k for k in env if k not in env_shipped]
+            for what, got, want in (
+                ("signals (name, kind, dim)", signals(config), signals(shipped)),
+                (
+                    "env section",
+                    {k: env.get(k) for k in keys},
+                    {k: env_shipped.get(k) for k in keys},
+                ),
+            ):
+                if got != want:
+                    raise ConfigError(
+                        f"{source}: the {self.task} experiment's robot needs the {what} of "
+                        f"dpmpb/tasks/configs/{self.task}.yaml ({want}), got {got}; change the other sections "
+                        "(model, train, online, control, signal ranges) only"
+                    )
+        save_config(config, self.out / "config.yaml")
+        self.record(config=source)
+        return config
 
     def record(self, **figures: Any) -> None:
         """Add figures to `results.json`."""

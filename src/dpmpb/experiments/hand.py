@@ -32,7 +32,7 @@ from dpmpb.experiments.common import (
 )
 from dpmpb.plots import plot_series
 from dpmpb.runtime import EpisodeLog, GymRobot, Runner, observed_costs
-from dpmpb.tasks import hand, task_config
+from dpmpb.tasks import hand
 
 ENTRY = "dpmpb.tasks.hand:make"
 
@@ -168,7 +168,7 @@ def grasp_keeping(exp: Experiment, model, config, size: Sizes) -> list[dict]:
 def run(exp: Experiment) -> None:
     """The whole experiment; figures into `exp.results`, the report into `exp.out`."""
     size = QUICK if exp.quick else FULL
-    config = task_config("hand")
+    config = exp.config()
     config.train.epochs, config.train.select_epochs = size.epochs, size.select_epochs
     conditions = hand.CONDITIONS
 

@@ -41,7 +41,7 @@ from dpmpb.experiments.common import (
 )
 from dpmpb.model import Model
 from dpmpb.plots import plot_series
-from dpmpb.tasks import task_config, wheeled
+from dpmpb.tasks import wheeled
 
 ENTRY = "dpmpb.tasks.wheeled:make"
 
@@ -372,7 +372,7 @@ def run(exp: Experiment) -> None:
     """The whole experiment; figures into `exp.results`, the report into `exp.out`."""
     size = QUICK if exp.quick else FULL
     exp.record(quick=exp.quick)  # check() reads it (the report's list of orderings is written before the end)
-    config = task_config("wheeled")
+    config = exp.config()
     config.train.epochs, config.train.select_epochs = size.epochs, size.select_epochs
     floors = wheeled.CONDITIONS
 
