@@ -21,7 +21,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dpmpb.collect import random_motion
 from dpmpb.control import Controller
 from dpmpb.experiments.common import (
     Experiment,
@@ -269,8 +268,9 @@ def run(exp: Experiment) -> None:
         size.steps,
         2,
         size.online_steps,
-        policy=lambda seed: random_motion(config, "hold", HOLD, seed),
         what="posture",
+        motion="hold",
+        step=HOLD,
     )
     model, p_unseen = learned.model, learned.p_unseen
     exp.record(pb_axes=posture_axes(model.pb, model.episode_classes, exp.seed))

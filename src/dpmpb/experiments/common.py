@@ -73,14 +73,10 @@ class Experiment:
                 return [(sig.name, sig.kind, sig.dim) for sig in c.signals]
 
             env, env_shipped = (c.env.model_dump() if c.env else {} for c in (config, shipped))
-            keys = [k for k in env_shipped if env.get(k) != env_shipped[k]] + [k for k in env if k not in env_shipped]
+            differ = sorted(k for k in env.keys() | env_shipped.keys() if env.get(k) != env_shipped.get(k))
             for what, got, want in (
                 ("signals (name, kind, dim)", signals(config), signals(shipped)),
-                (
-                    "env section",
-                    {k: env.get(k) for k in keys},
-                    {k: env_shipped.get(k) for k in keys},
-                ),
+                ("env section", {k: env.get(k) for k in differ}, {k: env_shipped.get(k) for k in differ}),
             ):
                 if got != want:
                     raise ConfigError(
@@ -222,29 +218,33 @@ def learn(
     online_steps: int,
     policy: Callable[[int], Callable] | None = None,
     what: str = "condition",
+    motion: str = "uniform",
+    step: float = 0.1,
 ) -> Learned:
     """The paper's protocol up to control, shared by every experiment.
 
-    1. `episodes` episodes of `steps` steps of each condition (`policy`, default uniform random motion);
+    1. `episodes` episodes of `steps` steps of each condition (`policy`, default the library's random motion of
+       kind `motion` and step `step`, as `collect_conditions`);
     2. structure selection and training, the training figures (`train_and_map`);
     3. the PB of each unseen condition from `unseen_episodes` episodes, W frozen;
     4. online recognition of one new `online_steps`-step episode of every condition, figures recorded;
     5. the PB map with the online trajectories and the unseen conditions' PB (`pb.png`).
     """
     exp.step(f"collecting {episodes} episodes of {steps} steps for each of {len(conditions)} {what}s")
-    dataset = collect_conditions(exp, entry, config, conditions, episodes, steps, policy=policy)
+    motion_of = {"motion": motion, "step": step, "policy": policy}
+    dataset = collect_conditions(exp, entry, config, conditions, episodes, steps, **motion_of)
     exp.step("training (structure selection, then the final network)")
     model = train_and_map(exp, dataset, config)
 
     exp.step(f"fitting the PB of the unseen {', '.join(unseen)} with W frozen")
     new = collect_conditions(
-        exp, entry, config, unseen, unseen_episodes, steps, exp.out / "unseen", seed_offset=50_000, policy=policy
+        exp, entry, config, unseen, unseen_episodes, steps, exp.out / "unseen", seed_offset=50_000, **motion_of
     )
     p_unseen = {c: fit_pb(model, new.subset([i for i, e in enumerate(new.episodes) if e.cls == c]))[0] for c in unseen}
 
     exp.step(f"online recognition of a new episode of every {what}")
     held = collect_conditions(
-        exp, entry, config, conditions, 1, online_steps, exp.out / "held_out", seed_offset=70_000, policy=policy
+        exp, entry, config, conditions, 1, online_steps, exp.out / "held_out", seed_offset=70_000, **motion_of
     )
     figures, trajectories = online_recognition(exp, model, held)
     exp.record(**figures)
