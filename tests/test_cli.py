@@ -234,6 +234,8 @@ def test_control_with_an_objective_file_and_env_config(trained, workdir):
         (["control", "model.safetensors", "--env", "dpmpb/PointMass-v0", "--pb", "m1", "--adapt"], "exclude"),
         (["control", "model.safetensors", "--env", "dpmpb/PointMass-v0", "--ref", "q=1,2,3"], "has 2 dimensions"),
         (["collect", "--env", "mystery", "-o", "x"], "not a built-in robot"),
+        (["collect", "--env", "balance", "-o", "x", "--reset", "push_every"], "--reset 'push_every': write KEY=VALUE"),
+        (["collect", "--env", "balance", "-o", "x", "--reset", "push_every=0"], "push_every: 0 must be a whole number"),
     ],
 )
 def test_bad_input_gives_one_clear_line(trained, workdir, args, expected):

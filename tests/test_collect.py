@@ -114,3 +114,13 @@ def test_cli_collect_on_a_builtin_robot(tmp_path):
 
     ds = load_dataset(tmp_path, task_config("wheeled"))
     assert ds.classes == ["corridor"] and len(ds.episodes) == 2 and len(ds.episodes[0]) == 25
+
+
+def test_cli_collect_passes_reset_options_and_records_the_pushes(tmp_path):
+    args = ["--env", "balance", "--condition", "sp0_ao0", "--steps", "30", "--reset", "push_every=10", "-o", tmp_path]
+    proc = subprocess.run([sys.executable, "-m", "dpmpb", "collect", *map(str, args)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    from dpmpb.tasks import task_config
+
+    (ep,) = load_dataset(tmp_path, task_config("balance")).episodes
+    assert ep.disturbed.sum() == 3

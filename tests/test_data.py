@@ -53,6 +53,21 @@ def csv_lines(rows=20, bad=None):
     return head + "\n" + "\n".join(lines) + "\n"
 
 
+def test_a_disturbed_column_marks_rows(tmp_path, cfg):
+    flags = np.zeros(40)
+    flags[[7, 30]] = 1
+    write_episode(tmp_path / "a" / "e.parquet", episode_x(), cfg, extra={"disturbed": flags})
+    ep = load_episode(tmp_path / "a" / "e.parquet", cfg)
+    assert ep.disturbed.dtype == bool and list(np.flatnonzero(ep.disturbed)) == [7, 30]
+    write_episode(tmp_path / "a" / "f.parquet", episode_x(), cfg)
+    assert load_episode(tmp_path / "a" / "f.parquet", cfg).disturbed is None
+
+
+def add_column(text, name, values):
+    head, *lines = text.splitlines()
+    return "\n".join([f"{head},{name}"] + [f"{line},{v}" for line, v in zip(lines, values, strict=True)]) + "\n"
+
+
 BAD_EPISODES = {
     "missing column": (
         csv_lines().replace("q_1,", "q_one,"),
@@ -62,6 +77,10 @@ BAD_EPISODES = {
     "non-finite": (csv_lines(bad=(3, "inf")), ["e.csv", "column 'q_1'", "row 4", "not finite"]),
     "missing value": (csv_lines(bad=(2, "")), ["e.csv", "column 'q_1'", "row 3", "not finite"]),
     "too short": (csv_lines(rows=15), ["e.csv", "15 rows", "at least 16", "n_burn + n_step + 1"]),
+    "disturbed not 0 or 1": (
+        add_column(csv_lines(), "disturbed", ["0", "0.5"] + ["1"] * 18),
+        ["e.csv", "column 'disturbed'", "row 2", "0.5 is not 0 or 1"],
+    ),
 }
 
 

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 
 from dpmpb import pbspace, synthetic
-from dpmpb.data import Dataset, load_dataset
+from dpmpb.data import Dataset, load_dataset, write_episode
 from dpmpb.online import fit_pb
-from dpmpb.trainer import split_validation, train
+from dpmpb.trainer import split_validation, train, window_index
 
 
 def test_training_beats_no_change_on_held_out_episodes(syn_model):
@@ -75,3 +75,59 @@ def test_remedy_options_change_training(syn_dataset, option):
     assert not np.allclose(base.pb, other.pb)
     if "pb_l2" in option:
         assert np.linalg.norm(other.pb) < np.linalg.norm(base.pb)
+
+
+def test_windows_that_would_predict_a_disturbed_row_are_left_out():
+    flags = np.zeros(40, bool)
+    flags[20] = True
+    index = window_index(np.array([40, 30]), 16, 1, [flags, None], n_burn=5)
+    # A window from s scores rows s + 6 .. s + 15 (after its 5 burn-in rows): row 20 for s = 5 .. 14.
+    assert sorted(index[index[:, 0] == 0, 1]) == sorted(set(range(25)) - set(range(5, 15)))
+    assert (index[:, 0] == 1).sum() == 15
+    np.testing.assert_array_equal(window_index(np.array([40, 30]), 16), window_index(np.array([40, 30]), 16, 1, None))
+
+
+def kicked(rng, steps=240, every=20, kick=1.0, mass=1.0):
+    """A synthetic episode whose velocity is kicked every `every` steps (unseen by the model), and the kicked rows."""
+    q, dq = rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.5, 0.5, 2)
+    rows, flags = [], np.zeros(steps)
+    for t in range(steps):
+        tau = rng.uniform(-1.0, 1.0, 2)
+        rows.append(np.concatenate([q, dq, tau]) + np.r_[synthetic.NOISE * rng.normal(size=4), 0, 0])
+        q, dq = synthetic.plant_step(q, dq, tau, mass)
+        if t % every == every // 2 and t + 1 < steps:
+            dq = dq + kick * rng.choice((-1.0, 1.0), 2)
+            flags[t + 1] = 1
+    return np.asarray(rows), flags
+
+
+def test_marking_disturbances_teaches_the_motion_after_them(tmp_path):
+    """Kicks the model cannot see, marked or not. Unmarked, the trainer tries to predict them and blurs the rest;
+    marked, windows that would predict a kick are left out: the model predicts better, after kicks and between them
+    (if the marks were ignored, both models would be the same)."""
+    cfg = synthetic.config(train={"epochs": 60, "structure": "STM", "seed": 0})
+    rng = np.random.default_rng(3)
+    for i in range(4):
+        x, flags = kicked(rng)
+        write_episode(tmp_path / "marked" / "m1" / f"ep{i}.parquet", x, cfg, extra={"disturbed": flags})
+        write_episode(tmp_path / "unmarked" / "m1" / f"ep{i}.parquet", x, cfg)
+    marked = load_dataset(tmp_path / "marked", cfg)
+    assert all(e.disturbed is not None and e.disturbed.sum() == 12 for e in marked.episodes)
+    models = {name: train(load_dataset(tmp_path / name, cfg), cfg) for name in ("marked", "unmarked")}
+    n_burn, width = cfg.train.n_burn, cfg.train.n_burn + cfg.train.n_step + 1
+    tests = [kicked(np.random.default_rng(100 + i)) for i in range(3)]
+    err = {}
+    for name, model in models.items():
+        after, between = [], []  # burn-in ending on a kicked row / no kick in the window
+        for x, flags in tests:
+            for s in range(0, len(x) - width + 1, 3):
+                w, f = x[s : s + width], flags[s : s + width]
+                pred = model.simulate(w, model.class_pb("m1"), n_burn)
+                e = float(np.mean((pred[n_burn:, :4] - w[n_burn + 1 :, :4]) ** 2))
+                if f[n_burn] and not f[n_burn + 1 :].any():
+                    after.append(e)
+                elif not f.any():
+                    between.append(e)
+        err[name] = {"after": np.mean(after), "between": np.mean(between)}
+    assert err["marked"]["between"] < 0.85 * err["unmarked"]["between"], err
+    assert err["marked"]["after"] < 0.95 * err["unmarked"]["after"], err

@@ -533,6 +533,13 @@ def collect(
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the environment and the random motion.")] = 0,
     realtime: Annotated[bool, typer.Option(help="Run at the control period in wall-clock time.")] = False,
+    reset: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--reset",
+            help="KEY=VALUE option for every episode's env.reset (repeatable; VALUE is YAML), e.g. push_every=25.",
+        ),
+    ] = None,
 ) -> None:
     """Record episodes by random motion or teaching into DATA/<condition>/<episode>.parquet."""
     from dpmpb.collect import KeyboardTeacher, load_policy, random_motion
@@ -547,20 +554,39 @@ def collect(
     cfg = load_config(config) if config is not None else _builtin_config(entry)
     if cfg is None:
         raise DpmpbError(f"--env {env!r} is not a built-in robot: give its --config (signals and env section)")
+    options = _parse_reset(reset)
     rep = Reporter.terminal()
     if teach == "keyboard":
         with KeyboardTeacher(cfg, step=step) as teacher:
             rep.info(f"teaching with the keyboard: {teacher.help()}; Ctrl-C ends the episode")
-            results = run_collect(entry, cfg, condition, episodes, steps, output, lambda i: teacher, seed, True, rep)
+            results = run_collect(
+                entry, cfg, condition, episodes, steps, output, lambda i: teacher, seed, True, rep, options
+            )
     else:
         if teach is not None:
             policy = load_policy(teach, cfg)
             factory = lambda i: policy
         else:
             factory = lambda i: random_motion(cfg, motion, step, seed + 1000 + i)
-        results = run_collect(entry, cfg, condition, episodes, steps, output, factory, seed, realtime, rep)
+        results = run_collect(entry, cfg, condition, episodes, steps, output, factory, seed, realtime, rep, options)
     for path, report in results:
         rep.info(f"{path}: {report.steps} steps" + (" (interrupted)" if report.interrupted else ""))
+
+
+def _parse_reset(items: list[str] | None) -> dict | None:
+    """`--reset KEY=VALUE` (VALUE as YAML) -> the env.reset options, or None."""
+    import yaml
+
+    options = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise DpmpbError(f"--reset {item!r}: write KEY=VALUE (e.g. --reset push_every=25)")
+        try:
+            options[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError as err:
+            raise DpmpbError(f"--reset {item!r}: VALUE is not valid YAML ({err})") from None
+    return options or None
 
 
 def _parse_refs(items: list[str] | None, config) -> dict[str, np.ndarray]:

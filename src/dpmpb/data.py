@@ -4,6 +4,11 @@ Layout: `DATA/<class>/<episode>.{csv,parquet,npz}`, one row per control step, on
 (`<signal>_<i>`, or the columns a signal lists). An episode is one recording under one fixed condition (its class).
 In memory an episode is `x` of shape `(T, S + U)`: the state signals then the control signals, in config order
 (`Config.ordered`), in the data's units.
+
+An episode may carry a `disturbed` column (0 or 1): 1 marks a row whose observation was moved by something the model
+cannot see and so cannot predict (a push on the robot, a collision, a person's hand). Training and PB fitting leave
+out every window that would have to predict such a row (`trainer.window_index`); a window whose observed burn-in
+contains it is kept, so the model still learns what follows a disturbance.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ from dpmpb.errors import DataError
 from dpmpb.fileio import atomic_write
 
 EPISODE_SUFFIXES = (".csv", ".parquet", ".npz")
+DISTURBED = "disturbed"
+"""The optional episode column that marks disturbed rows (see the module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -31,6 +38,8 @@ class Episode:
     """Class (condition) name."""
     x: np.ndarray
     path: Path | None = None
+    disturbed: np.ndarray | None = None
+    """`(T,)` bool: rows moved by a disturbance the model cannot see (the file's `disturbed` column), or None."""
 
     def __len__(self) -> int:
         return int(self.x.shape[0])
@@ -166,7 +175,19 @@ def load_episode(path: str | Path, config: Config, cls: str | None = None, min_r
             f"{config.train.n_burn} + {config.train.n_step} + 1); record longer or shorten train.n_step/n_burn"
         )
     cls = cls or path.parent.name
-    return Episode(name=f"{cls}/{path.stem}", cls=cls, x=x, path=path)
+    disturbed = None
+    if DISTURBED in table:
+        flags = _numeric(path, DISTURBED, table[DISTURBED])
+        bad = np.flatnonzero((flags != 0) & (flags != 1))
+        if bad.size:
+            raise DataError(
+                f"{path}: column {DISTURBED!r}, row {int(bad[0]) + 1}: {flags[bad[0]]:g} is not 0 or 1; it marks rows "
+                "moved by a disturbance the model cannot see (1) and undisturbed rows (0)"
+            )
+        if len(flags) != len(x):
+            raise DataError(f"{path}: column {DISTURBED!r} has {len(flags)} rows, the signals {len(x)}")
+        disturbed = flags.astype(bool)
+    return Episode(name=f"{cls}/{path.stem}", cls=cls, x=x, path=path, disturbed=disturbed)
 
 
 def load_dataset(root: str | Path, config: Config) -> Dataset:

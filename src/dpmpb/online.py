@@ -29,7 +29,7 @@ from dpmpb.errors import ConfigError
 from dpmpb.losses import batch_loss
 from dpmpb.model import Model
 from dpmpb.network import Layout, Params, expand
-from dpmpb.trainer import gather, pack, window_index
+from dpmpb.trainer import dataset_windows, gather
 
 FIT_BATCH = 512
 
@@ -72,8 +72,7 @@ def fit_pb(
     cfg = model.config
     epochs = epochs or cfg.online.fit_epochs
     width = cfg.train.n_burn + cfg.train.n_step + 1
-    x, lengths = pack(dataset, model.normalizer)
-    index = window_index(lengths, width, 1)
+    x, index = dataset_windows(dataset, model.normalizer, cfg)
     rng = np.random.default_rng(seed)
     batch = min(len(index), FIT_BATCH)
     rows = np.stack([rng.permutation(len(index))[:batch] for _ in range(epochs)]).astype(np.int32)
@@ -105,8 +104,7 @@ def prediction_loss(model: Model, episodes: Dataset | Episode, p: np.ndarray) ->
     dataset = episodes if isinstance(episodes, Dataset) else Dataset([episodes])
     cfg = model.config.train
     width = cfg.n_burn + cfg.n_step + 1
-    x, lengths = pack(dataset, model.normalizer)
-    index = window_index(lengths, width, 1)
+    x, index = dataset_windows(dataset, model.normalizer, model.config)
     loss = _windows_loss(
         model.params, model.layout, jnp.asarray(x), jnp.asarray(index), jnp.asarray(p, jnp.float32), cfg.n_burn, width
     )

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from dpmpb.config import Config, EnvConfig
-from dpmpb.data import episode_columns, write_table
+from dpmpb.data import DISTURBED, episode_columns, write_table
 from dpmpb.errors import ConfigError, RobotError
 
 Policy = Callable[[np.ndarray, int], np.ndarray]
@@ -39,6 +39,8 @@ class Observation:
     s: np.ndarray
     stamp: float
     info: dict = field(default_factory=dict)
+    """Anything else the robot reports (a Gymnasium env's `info`). `info["disturbed"]`, when present, is logged as the
+    episode's `disturbed` column: true when something the model cannot see moved this observation (a push)."""
 
 
 class Robot(abc.ABC):
@@ -431,6 +433,8 @@ class Runner:
                     report.errors.append(f"step {k}: unusable observation {np.asarray(obs.s)!r}")
                     fresh = False
                 extra: dict[str, Any] = {"time": tick, "stale": int(not fresh)}
+                if obs is not None and DISTURBED in obs.info:  # the robot knows it was pushed: the trainer skips it
+                    extra[DISTURBED] = int(bool(obs.info[DISTURBED]))
                 if not fresh:  # hold the last command; the model's state waits for a real observation
                     report.stale += 1
                     u = u_last

@@ -65,10 +65,48 @@ def pack(dataset: Dataset, normalizer: Normalizer) -> tuple[np.ndarray, np.ndarr
     return x, lengths
 
 
-def window_index(lengths: np.ndarray, width: int, stride: int = 1) -> np.ndarray:
-    """`(N, 2)` int32 rows (episode, start) of every window of `width` rows."""
-    rows = [(k, s) for k, n in enumerate(lengths) for s in range(0, int(n) - width + 1, stride)]
+def window_index(
+    lengths: np.ndarray,
+    width: int,
+    stride: int = 1,
+    disturbed: list[np.ndarray | None] | None = None,
+    n_burn: int = 0,
+) -> np.ndarray:
+    """`(N, 2)` int32 rows (episode, start) of every window of `width` rows.
+
+    `disturbed`: per episode, the rows a disturbance moved (`Episode.disturbed`, or None). A window that would have to
+    predict one of them, rows `n_burn + 1 .. width - 1` of the window (the scored expansion), is left out; one that
+    only observes it, in the burn-in, is kept.
+    """
+    rows = []
+    for k, n in enumerate(lengths):
+        starts = np.arange(0, int(n) - width + 1, stride)
+        flags = None if disturbed is None else disturbed[k]
+        if flags is not None and flags.any():
+            hit = np.concatenate([[0], np.cumsum(flags[: int(n)], dtype=np.int64)])
+            starts = starts[hit[starts + width] == hit[starts + n_burn + 1]]
+        rows += [(k, int(s)) for s in starts]
     return np.asarray(rows, np.int32).reshape(-1, 2)
+
+
+def dataset_windows(
+    dataset: Dataset, normalizer: Normalizer, config: Config, stride: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """(`pack`'s padded episodes, `window_index` over them) for `config`'s training window, disturbed rows honoured.
+
+    Raises if no window is left.
+    """
+    t = config.train
+    width = t.n_burn + t.n_step + 1
+    x, lengths = pack(dataset, normalizer)
+    flags = [e.disturbed for e in dataset.episodes]
+    index = window_index(lengths, width, stride, flags, 0 if t.burn_loss else t.n_burn)
+    if not len(index):
+        raise DpmpbError(
+            f"no window of {width} rows (n_burn + n_step + 1) is free of rows marked disturbed in "
+            f"{len(dataset.episodes)} episodes; mark fewer rows, record longer episodes or shorten train.n_step"
+        )
+    return x, index
 
 
 def gather(x: jax.Array, index: jax.Array, width: int) -> jax.Array:
@@ -172,7 +210,7 @@ def _val_loss(hp: _Hyper, state, windows, weights):
 
 def fit(
     x: np.ndarray,
-    lengths: np.ndarray,
+    index: np.ndarray,
     config: Config,
     layout: Layout,
     epochs: int,
@@ -180,20 +218,19 @@ def fit(
     label: str,
     val: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> FitResult:
-    """Train W and the p_k of the packed episodes `x` `(K, T, D)`.
+    """Train W and the p_k of the packed episodes `x` `(K, T, D)` on the windows `index` (`window_index`).
 
     `val`: (validation windows `(V, W, D)`, weights `(V, K)` over the training p_k that give each window's PB, its
     class centroid), scored after every epoch.
     """
     cfg = config.train
     hp = _Hyper.of(config, layout)
-    index = window_index(lengths, hp.width, cfg.stride)
     n_windows = len(index)
     steps = max(1, math.ceil(n_windows / cfg.batch))
     rng = np.random.default_rng(cfg.seed)
     key = jax.random.PRNGKey(cfg.seed)
     key, init_key = jax.random.split(key)
-    state = {"params": network.init_params(init_key, layout), "pb": jnp.zeros((len(lengths), layout.pb_dim))}
+    state = {"params": network.init_params(init_key, layout), "pb": jnp.zeros((x.shape[0], layout.pb_dim))}
     opt_state = hp.optimizer().init(state)
     x_dev, index_dev = jnp.asarray(x), jnp.asarray(index)
     eval_rows = jnp.asarray(np.sort(rng.permutation(n_windows)[:MAX_EVAL_WINDOWS]))
@@ -247,8 +284,7 @@ def _validation(
         return None
     cfg = config.train
     width = cfg.n_burn + cfg.n_step + 1
-    x, lengths = pack(dataset, normalizer)
-    index = window_index(lengths, width, cfg.stride)
+    x, index = dataset_windows(dataset, normalizer, config, cfg.stride)
     rng = np.random.default_rng(seed + 1)
     index = index[np.sort(rng.permutation(len(index))[:MAX_EVAL_WINDOWS])]
     windows = np.stack([x[k, s : s + width] for k, s in index])
@@ -269,17 +305,24 @@ def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) ->
     train_idx, val_idx = split_validation(dataset, cfg.val_fraction, cfg.seed)
     train_ds, val_ds = dataset.subset(train_idx), dataset.subset(val_idx)
     normalizer = Normalizer.fit(train_ds, config)
-    x, lengths = pack(train_ds, normalizer)
+    x, index = dataset_windows(train_ds, normalizer, config, cfg.stride)
     val = _validation(val_ds, train_ds, normalizer, config, cfg.seed)
     reporter.info(
         f"{len(train_ds.episodes)} training episodes ({train_ds.steps} steps), {len(val_ds.episodes)} validation, "
         f"classes: {', '.join(dataset.classes)}"
     )
+    marked = sum(int(e.disturbed.sum()) for e in train_ds.episodes if e.disturbed is not None)
+    if marked:
+        every = window_index(np.asarray([len(e) for e in train_ds.episodes]), cfg.n_burn + cfg.n_step + 1, cfg.stride)
+        reporter.info(
+            f"{marked} rows marked disturbed: {len(every) - len(index)} of {len(every)} training windows, those that "
+            "would predict them, left out"
+        )
 
     states, controls = [s.name for s in config.states], [s.name for s in config.controls]
     if cfg.structure == "auto":
         full = make_layout(config, states + controls)
-        sel = fit(x, lengths, config, full, cfg.select_epochs or cfg.epochs, reporter, "structure selection", val)
+        sel = fit(x, index, config, full, cfg.select_epochs or cfg.epochs, reporter, "structure selection", val)
         losses = signal_losses(config, full, sel.mse_dims)
         if val is None:
             reporter.warn(
@@ -302,7 +345,7 @@ def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) ->
         reporter.warn(f"state signal {n!r} is not predicted (L_n >= l_thre): it stays an input, cannot be a target")
 
     layout = make_layout(config, kept)
-    result = fit(x, lengths, config, layout, cfg.epochs, reporter, f"training ({structure})", val)
+    result = fit(x, index, config, layout, cfg.epochs, reporter, f"training ({structure})", val)
     if not losses:
         losses = signal_losses(config, layout, result.mse_dims)
     labels = [e.cls for e in train_ds.episodes]

@@ -6,6 +6,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import dpmpb.tasks as tasks
+from dpmpb.collect import collect
+from dpmpb.data import load_dataset
 from dpmpb.errors import ConfigError
 from dpmpb.tasks import balance
 
@@ -174,6 +176,33 @@ def test_push_api():
     assert info["pushing"]
     _, _, _, _, info = env.step(np.full(8, balance.L_STAND))
     assert not info["pushing"]
+
+
+def test_random_pushes_while_recording_are_marked_disturbed(tmp_path):
+    cfg = tasks.task_config("balance")
+    collect(
+        "dpmpb.tasks.balance:make",
+        cfg,
+        "sp0_ao0",
+        1,
+        40,
+        tmp_path,
+        lambda i: lambda s, k: np.full(8, balance.L_STAND),
+        seed=3,
+        reset_options={"push_every": 8},
+    )
+    (ep,) = load_dataset(tmp_path, cfg).episodes
+    rows = np.flatnonzero(ep.disturbed)
+    assert len(rows) == 5 and set(np.diff(rows)) == {8}  # one push every 8 steps, from a random first step
+    dz = np.abs(np.diff(ep.x[:, 0]))
+    # Holding the standing targets, the ZMP rests until the first push, then jumps in every step marked.
+    assert rows[0] > 1 and dz[: rows[0] - 1].max() < 1e-6 and dz[rows - 1].min() > 5e-3
+    env = balance.make()
+    for bad in (0, 2.5, True):
+        with pytest.raises(ConfigError, match="push_every"):
+            env.reset(options={"push_every": bad})
+    env.reset(seed=0)
+    assert not any(env.step(np.full(8, balance.L_STAND))[4]["disturbed"] for _ in range(30))
 
 
 def test_a_hard_push_makes_it_fall_and_ends_the_episode():

@@ -113,6 +113,8 @@ PUSH_FORCE = 20.0
 """Default push on the waist, N (forward): the paper's 30 N scaled to this lighter body (0.7 N/kg)."""
 PUSH_DURATION = 0.2
 """Default push duration, seconds (the paper's)."""
+RANDOM_PUSH_SCALE = (0.4, 1.1)
+"""Random pushes (reset option `push_every`): PUSH_FORCE times a factor drawn in this range, forward or backward."""
 
 # Signs of each muscle's length change per radian of (ankle pitch, ankle roll). Pitch about +y turns the toes
 # down, which stretches the front muscles; roll about +x lifts the foot's left edge, which slackens the muscles on
@@ -261,12 +263,24 @@ class BalanceEnv(Rendering, gym.Env):
         self._tendons = [m.tendon(name).id for name in MUSCLES]
         self._settled: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._pushes: list[list[Any]] = []  # [body id, force (3,), physics steps left]
+        self._push_every: int | None = None  # random pushes while recording (reset option)
+        self._push_phase, self._k, self._disturbed = 0, 0, False
         self._z_stand = np.zeros(2)
 
     # -- gymnasium API -----------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Start standing at rest, holding `options["l_ref"]` (default: L_STAND for every muscle)."""
+        """Start standing at rest, holding `options["l_ref"]` (default: L_STAND for every muscle).
+
+        `options["push_every"]` = N: while recording, push the waist for PUSH_DURATION every N steps (from a random
+        first step), forward or backward with PUSH_FORCE times a factor in RANDOM_PUSH_SCALE. Every step's `info`
+        says whether a push acted during it (`disturbed`), which `dpmpb collect` records for the trainer.
+        """
         super().reset(seed=seed)
+        every = (options or {}).get("push_every")
+        if every is not None and (isinstance(every, bool) or not isinstance(every, int) or every < 1):
+            raise ConfigError(f"balance reset option push_every: {every!r} must be a whole number of steps >= 1")
+        self._push_every, self._k = every, 0
+        self._push_phase = 0 if every is None else int(self.np_random.integers(every))
         l_ref = np.full(len(MUSCLES), L_STAND)
         if options and options.get("l_ref") is not None:
             l_ref = np.clip(np.asarray(options["l_ref"], dtype=np.float64).reshape(len(MUSCLES)), L_MIN, L_MAX)
@@ -278,7 +292,7 @@ class BalanceEnv(Rendering, gym.Env):
         self.data.qpos[:], self.data.qvel[:], self.data.act[:] = qpos, qvel, act
         self.data.ctrl[:] = l_ref - REST_LENGTH
         mujoco.mj_forward(self.model, self.data)
-        self._pushes = []
+        self._pushes, self._disturbed = [], False
         self._z_stand = self._zmp()
         return self._observation(), self._info(fallen=False)
 
@@ -286,6 +300,11 @@ class BalanceEnv(Rendering, gym.Env):
         """Hold the targets `action` (m, clipped to [L_MIN, L_MAX]) for one control period."""
         l_ref = np.clip(np.asarray(action, dtype=np.float64), L_MIN, L_MAX)
         self.data.ctrl[:] = l_ref - REST_LENGTH
+        if self._push_every is not None and self._k % self._push_every == self._push_phase:
+            scale = self.np_random.uniform(*RANDOM_PUSH_SCALE) * self.np_random.choice((-1.0, 1.0))
+            self.push((PUSH_FORCE * scale, 0.0, 0.0), PUSH_DURATION, "waist")
+        self._k += 1
+        self._disturbed = bool(self._pushes)
         left = self.n_substeps
         while left > 0:
             # Physics steps in bulk, split where a push ends.
@@ -381,6 +400,7 @@ class BalanceEnv(Rendering, gym.Env):
             "com": d.subtree_com[self._waist, :2] - d.xpos[self._feet, :2].mean(axis=0),
             "ankle_angle": d.qpos[self._ankle_qpos] - self.model.qpos0[self._ankle_qpos],
             "pushing": bool(self._pushes),
+            "disturbed": self._disturbed,
         }
 
 
