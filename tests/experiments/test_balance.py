@@ -6,10 +6,11 @@ import pytest
 
 from dpmpb.experiments import balance, run_experiment
 
-KNOWN_FAILURES = ("DPMPB control",)
-"""Orderings that do not hold in this body, measured and explained in the experiment's report and config: a tuned
-PD damps the sway better than DPMPB (whose model mispredicts the first steps after the unobserved push). A change
-that makes them hold fails `test_only_the_known_orderings_fail` on purpose: then update this list and the report."""
+KNOWN_FAILURE = "is not better than the PD tuned over the full grid"
+"""The ordering that does not hold in the quick run: the PD tuned over both signs of its gains (a negative kd, which no
+one would choose by hand) damps the sway about as well as DPMPB (quick run 0.076 against 0.078; full runs 0.075
+against 0.072 and 0.080 for experiment seeds 0 and 1). A change that makes it hold fails
+`test_only_the_known_ordering_fails` on purpose: then update this and the report."""
 
 
 @pytest.fixture(scope="module")
@@ -55,13 +56,13 @@ def test_control_lowers_the_zmp_error_after_a_push(quick):
     e = r["e_z"]
     assert e["dpmpb"] < 0.85 * e["none"]  # doing nothing scores 1.0
     assert e["dpmpb"] < e["pd_paper"]
+    assert e["dpmpb"] < e["pd_tuned"]  # the PD of conventional signs, its gains tuned on other pushes
     assert e["pd_full_grid"] <= e["pd_tuned"] < e["pd_paper"] < e["none"]  # the full grid contains the other one
     assert e["dpmpb_wrong_p"] > 1.5 * e["dpmpb"]  # with another posture's PB the controller fights the lean
     assert not any(n for t in r["push_trials"] for n in t["falls"].values())
 
 
-def test_only_the_known_orderings_fail(quick):
+def test_only_the_known_ordering_fails(quick):
     _, r, problems = quick
     assert problems == balance.check(r)
-    assert sorted(p for p in problems if not p.startswith(KNOWN_FAILURES)) == []
-    assert any(p.startswith("DPMPB control") and "full grid" in p for p in problems)
+    assert len(problems) == 1 and KNOWN_FAILURE in problems[0], problems

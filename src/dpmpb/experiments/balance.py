@@ -1,8 +1,8 @@
 """The balance experiment (the paper's "Balance Control of a Musculoskeletal Humanoid Considering Change in Shoes").
 
 1. Random motion of the eight ankle muscles in the nine postures (spine pitch x ankle offset, hard soles), uniform
-   draws held for random durations (HOLD); train with structure selection (the paper: l_ref is unpredictable,
-   L_4 = 0.296 > L_thre = 0.2, so STM).
+   draws held for random durations (HOLD), with a push on the waist every PUSH_EVERY steps marked as a disturbance;
+   train with structure selection (the paper: l_ref is unpredictable, L_4 = 0.296 > L_thre = 0.2, so STM).
 2. The PB map: is it organised along the two posture axes? A linear map from p_k recovers spine pitch and ankle
    offset (R^2 per axis, in-sample and for a posture left out of the fit) against the same map with shuffled
    labels; silhouette and leave-one-out accuracy by posture.
@@ -50,8 +50,11 @@ class Sizes:
     """Seeded pushes per posture and method."""
 
 
-FULL = Sizes(4, 300, 300, 60, 300, ("sp0_ao0", "sp+5_ao-5", "sp-5_ao+5", "sp+5_ao+5"), 5)
-QUICK = Sizes(3, 160, 50, 50, 160, ("sp0_ao0",), 3)
+# 600 epochs: with the pushes in the data, 300 left experiment seed 1's model worse on the tuning pushes (E_z 0.087,
+# against 0.077 at 600). The quick run needs 80 epochs of structure selection to keep z (at 50 its L_n is 0.28 >
+# l_thre) and 250 of training to beat the tuned PD (at 150: 0.083 against 0.088; at 250: 0.078).
+FULL = Sizes(4, 300, 600, 60, 300, ("sp0_ao0", "sp+5_ao-5", "sp-5_ao+5", "sp+5_ao+5"), 5)
+QUICK = Sizes(3, 160, 250, 80, 160, ("sp0_ao0",), 3)
 
 WARMUP = 10
 """Rows of standing at rest fed to the LSTM before the push (2 s; the trainer's burn-in is 5 steps)."""
@@ -67,9 +70,17 @@ CONVENTIONAL_KD = (0.0, 0.03, 0.1, 0.2, 0.4)
 """A PD of the usual signs: both gains move the ZMP towards its reference (the paper's (0.03, 0.1) among them)."""
 HOLD = 0.3
 """Random motion: the probability of a new uniform draw of l_ref at each step (`random_motion`'s "hold"). Full runs,
-E_z with DPMPB (online p): a new draw every step, as the paper's simulation, 0.094 and 0.090 (experiment seeds 0,
-1); held draws 0.086 and 0.090 (0.082-0.086 at 0.2-0.5, and with 8 episodes per posture); the PD tuned over kp, kd
->= 0 0.086 throughout. Random pushes while recording made it worse (0.106 and 0.111)."""
+E_z with DPMPB (online p), without pushes in the data: a new draw every step, as the paper's simulation, 0.094 and
+0.090 (experiment seeds 0, 1); held draws 0.086 and 0.090 (0.082-0.086 at 0.2-0.5, and with 8 episodes per
+posture); the PD tuned over kp, kd >= 0 0.086 throughout."""
+PUSH_EVERY = 25
+"""While recording, a push on the waist every 25 steps (5 s; forward or backward, 8-22 N, the env's reset option
+`push_every`), each marked `disturbed` so the trainer never has to predict it but learns the sway that follows.
+Without pushes the model had never seen the body sway freely after one: one step after the evaluation push it
+predicted the ZMP back at 0 mm while it stayed 37 mm forward (its one-step error in its own data: 0.8 mm). Trained
+with marked pushes (full runs, experiment seeds 0 and 1) it errs there by 1.3 and 1.8 mm, and E_z with DPMPB went
+from 0.086 and 0.090 to 0.072 and 0.080, below the tuned PD's 0.086. Unmarked random pushes had made it worse
+(0.106, 0.111): the trainer then tries to predict the unpredictable push and blurs everything else."""
 SHUFFLES = 500
 """Label permutations for the chance level of the PB-to-posture map."""
 
@@ -257,7 +268,8 @@ def run(exp: Experiment) -> None:
 
     # Random motion as the paper's simulation, but each uniform draw held for a random number of steps (HOLD): l_ref
     # stays unpredictable, so it drops out of the output (STM), and the data shows the body swaying freely and
-    # settling under a constant command, which is what the recovery from a push consists of.
+    # settling under a constant command, which is what the recovery from a push consists of. Marked pushes
+    # (PUSH_EVERY) show it the sway after one.
     learned = learn(
         exp,
         ENTRY,
@@ -271,6 +283,7 @@ def run(exp: Experiment) -> None:
         what="posture",
         motion="hold",
         step=HOLD,
+        reset_options={"push_every": PUSH_EVERY},
     )
     model, p_unseen = learned.model, learned.p_unseen
     exp.record(pb_axes=posture_axes(model.pb, model.episode_classes, exp.seed))
@@ -297,7 +310,9 @@ def run(exp: Experiment) -> None:
     e, ratio = r["e_z"], r["e_z_ratio"]
     exp.text(
         network_text(r, "L_1..4 = 0.045, 0.018, 0.047, 0.296, STM with L_thre = 0.2", "0.051")
-        + f" Random motion: uniform draws of l_ref, each held until a new one (probability {HOLD:g} per step)."
+        + f" Random motion: uniform draws of l_ref, each held until a new one (probability {HOLD:g} per step),"
+        + f" and a push on the waist every {PUSH_EVERY} steps, marked as a disturbance (the trainer does not predict"
+        + " it)."
     )
     exp.text(
         "PB along the posture axes: R^2 of an affine map from p_k to (spine pitch, ankle offset) = "

@@ -220,18 +220,19 @@ def learn(
     what: str = "condition",
     motion: str = "uniform",
     step: float = 0.1,
+    reset_options: dict | None = None,
 ) -> Learned:
     """The paper's protocol up to control, shared by every experiment.
 
     1. `episodes` episodes of `steps` steps of each condition (`policy`, default the library's random motion of
-       kind `motion` and step `step`, as `collect_conditions`);
+       kind `motion` and step `step`, each episode reset with `reset_options`, as `collect_conditions`);
     2. structure selection and training, the training figures (`train_and_map`);
     3. the PB of each unseen condition from `unseen_episodes` episodes, W frozen;
     4. online recognition of one new `online_steps`-step episode of every condition, figures recorded;
     5. the PB map with the online trajectories and the unseen conditions' PB (`pb.png`).
     """
     exp.step(f"collecting {episodes} episodes of {steps} steps for each of {len(conditions)} {what}s")
-    motion_of = {"motion": motion, "step": step, "policy": policy}
+    motion_of = {"motion": motion, "step": step, "policy": policy, "reset_options": reset_options}
     dataset = collect_conditions(exp, entry, config, conditions, episodes, steps, **motion_of)
     exp.step("training (structure selection, then the final network)")
     model = train_and_map(exp, dataset, config)
