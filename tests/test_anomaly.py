@@ -101,3 +101,24 @@ def load_model_without_anomaly(model):
     import dataclasses
 
     return dataclasses.replace(model, anomaly={})
+
+
+def test_rows_marked_disturbed_stay_out_of_the_calibration(syn_model):
+    """Episodes spliced from unrelated segments, as if the robot had been moved by hand every 50 steps: unmarked, the
+    splices' errors raise the threshold; marked, they and the next n_burn steps stay out, and it comes down towards
+    that of unbroken episodes (it would not move if the marks were ignored)."""
+    rng = np.random.default_rng(5)
+    spliced = [np.concatenate([synthetic.rollout(1.0, 50, rng) for _ in range(6)]) for _ in range(6)]
+    flags = np.zeros(300, bool)
+    flags[50::50] = True
+    clean = [synthetic.rollout(1.0, 300, rng) for _ in range(6)]
+    pbs = [syn_model.class_pb("m1")] * 6
+
+    def threshold(episodes):
+        return AnomalyDetector.calibrate(syn_model, episodes, pbs).calibrations[POOLED][ALL].threshold
+
+    marked = threshold([Episode("m1", "m1", x, disturbed=flags) for x in spliced])
+    unmarked = threshold([Episode("m1", "m1", x) for x in spliced])
+    normal = threshold([Episode("m1", "m1", x) for x in clean])
+    assert unmarked > 1.3 * normal  # measured 5.9 against 4.0
+    assert marked < unmarked - 0.3 * (unmarked - normal), (marked, unmarked, normal)  # measured 5.1

@@ -87,20 +87,6 @@ def test_windows_that_would_predict_a_disturbed_row_are_left_out():
     np.testing.assert_array_equal(window_index(np.array([40, 30]), 16), window_index(np.array([40, 30]), 16, 1, None))
 
 
-def kicked(rng, steps=240, every=20, kick=1.0, mass=1.0):
-    """A synthetic episode whose velocity is kicked every `every` steps (unseen by the model), and the kicked rows."""
-    q, dq = rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.5, 0.5, 2)
-    rows, flags = [], np.zeros(steps)
-    for t in range(steps):
-        tau = rng.uniform(-1.0, 1.0, 2)
-        rows.append(np.concatenate([q, dq, tau]) + np.r_[synthetic.NOISE * rng.normal(size=4), 0, 0])
-        q, dq = synthetic.plant_step(q, dq, tau, mass)
-        if t % every == every // 2 and t + 1 < steps:
-            dq = dq + kick * rng.choice((-1.0, 1.0), 2)
-            flags[t + 1] = 1
-    return np.asarray(rows), flags
-
-
 def test_marking_disturbances_teaches_the_motion_after_them(tmp_path):
     """Kicks the model cannot see, marked or not. Unmarked, the trainer tries to predict them and blurs the rest;
     marked, windows that would predict a kick are left out: the model predicts better, after kicks and between them
@@ -108,14 +94,14 @@ def test_marking_disturbances_teaches_the_motion_after_them(tmp_path):
     cfg = synthetic.config(train={"epochs": 60, "structure": "STM", "seed": 0})
     rng = np.random.default_rng(3)
     for i in range(4):
-        x, flags = kicked(rng)
+        x, flags = synthetic.kicked_rollout(1.0, 240, rng)
         write_episode(tmp_path / "marked" / "m1" / f"ep{i}.parquet", x, cfg, extra={"disturbed": flags})
         write_episode(tmp_path / "unmarked" / "m1" / f"ep{i}.parquet", x, cfg)
     marked = load_dataset(tmp_path / "marked", cfg)
     assert all(e.disturbed is not None and e.disturbed.sum() == 12 for e in marked.episodes)
     models = {name: train(load_dataset(tmp_path / name, cfg), cfg) for name in ("marked", "unmarked")}
     n_burn, width = cfg.train.n_burn, cfg.train.n_burn + cfg.train.n_step + 1
-    tests = [kicked(np.random.default_rng(100 + i)) for i in range(3)]
+    tests = [synthetic.kicked_rollout(1.0, 240, np.random.default_rng(100 + i)) for i in range(3)]
     err = {}
     for name, model in models.items():
         after, between = [], []  # burn-in ending on a kicked row / no kick in the window

@@ -48,6 +48,19 @@ def one_step_errors(model: Model, x: np.ndarray, p: np.ndarray | None = None) ->
     return err[:, cols]
 
 
+def _normal_errors(model: Model, episode: Episode, p: np.ndarray, warm: int) -> np.ndarray:
+    """One-step errors of `episode`, less its first `warm` rows and each disturbed row with the `warm` after it.
+
+    A disturbance is not normal, and the LSTM state needs as long to settle after one as at the start.
+    """
+    err = one_step_errors(model, episode.x, p)  # err[i] predicts row i + 1
+    keep = np.arange(len(err)) >= warm
+    if episode.disturbed is not None:
+        recent = np.convolve(episode.disturbed.astype(float), np.ones(warm + 1))[: len(episode.x)] > 0
+        keep &= ~recent[1:]
+    return err[keep]
+
+
 @dataclass(frozen=True)
 class Group:
     """Calibration of one score: the columns of `e` it covers, `mu`, `Sigma^-1` and the threshold."""
@@ -137,7 +150,7 @@ class AnomalyDetector:
         if not episodes:
             raise DpmpbError("anomaly calibration needs at least one normal episode")
         warm = model.config.train.n_burn
-        errors = [one_step_errors(model, e.x, p)[warm:] for e, p in zip(episodes, pbs, strict=True)]
+        errors = [_normal_errors(model, e, p, warm) for e, p in zip(episodes, pbs, strict=True)]
         groups: dict[str, np.ndarray] = {ALL: np.arange(errors[0].shape[1])}
         if cfg.per_signal:
             offset = 0

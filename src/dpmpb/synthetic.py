@@ -70,6 +70,25 @@ def rollout(
     return np.asarray(rows)
 
 
+def kicked_rollout(
+    mass: float, steps: int, rng: np.random.Generator, every: int = 20, kick: float = 1.0, noise: float = NOISE
+) -> tuple[np.ndarray, np.ndarray]:
+    """A random-input episode `(steps, 6)` kicked every `every` steps, and its `disturbed` column `(steps,)`.
+
+    A kick adds +-`kick` to each velocity (a push the model cannot see); the column is 1 on each row a kick moved.
+    """
+    q, dq = rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.5, 0.5, 2)
+    rows, flags = [], np.zeros(steps)
+    for t in range(steps):
+        tau = rng.uniform(-1.0, 1.0, 2)
+        rows.append(np.concatenate([np.concatenate([q, dq]) + noise * rng.normal(size=4), tau]))
+        q, dq = plant_step(q, dq, tau, mass)
+        if t % every == every // 2 and t + 1 < steps:
+            dq = dq + kick * rng.choice((-1.0, 1.0), 2)
+            flags[t + 1] = 1
+    return np.asarray(rows), flags
+
+
 def make_dataset(
     root: str | Path,
     masses: dict[str, float] | None = None,
