@@ -103,3 +103,27 @@ def test_motion_style_term_moves_pb_along_the_speed_axis(syn_model):
     styled = OnlinePBUpdater(syn_model, extra=faster)
     list(styled.stream(x))
     assert not np.allclose(plain.p, styled.p)
+
+
+def test_marked_rows_are_never_predicted_by_an_update(syn_model):
+    """Windows that would predict a row marked disturbed are not drawn (the trainer's rule); the valid part only."""
+    updater = OnlinePBUpdater(syn_model)
+    n_max, width, n_burn = updater._spec.n_max, updater._spec.width, updater._spec.n_burn
+    x, flags = synthetic.kicked_rollout(1.0, n_max + 40, np.random.default_rng(7), every=40)
+    results = list(updater.stream(x, flags))
+    marked = n_max - len(x) + np.flatnonzero(flags)  # buffer rows now holding a marked row
+    marked = marked[marked >= 0]
+    starts = updater.window_starts()
+    assert len(starts) and len(marked)
+    scored = starts[:, None] + np.arange(n_burn + 1, width)[None]
+    assert not np.isin(scored, marked).any()
+    assert np.isin(marked, starts[:, None] + np.arange(n_burn + 1)[None]).all()  # still observed in burn-ins
+    # Every row marked: no window is left, p waits.
+    full = OnlinePBUpdater(syn_model)
+    waiting = list(full.stream(x[:60], np.ones(60)))
+    assert full.ready and all(r.loss is None for r in waiting) and np.array_equal(waiting[-1].p, waiting[0].p)
+    # Unmarked, the same draws as before the marks existed: every start inside the valid rows.
+    plain = OnlinePBUpdater(syn_model)
+    list(plain.stream(x[:60]))
+    np.testing.assert_array_equal(plain.window_starts(), np.arange(n_max - 60, n_max - width + 1))
+    assert results[-1].loss is not None

@@ -87,6 +87,22 @@ def test_run_logs_every_step_in_the_standard_layout(tmp_path, syn_model):
     assert table.column("pb_class").to_pylist()[-1] == "m2"
 
 
+def test_a_robot_that_reports_disturbances_gets_them_logged_and_skipped_by_the_updater(tmp_path, syn_model):
+    """Observation k's info says whether a push moved it; the log gets the `disturbed` column, and the updater, fed
+    row k one step later, never draws a window that would predict it."""
+    rng = np.random.default_rng(0)
+    obs = [Observation(s, 0.1 * k, {"disturbed": k % 25 == 10}) for k, s in enumerate(rng.normal(0, 0.3, (80, 4)))]
+    updater = OnlinePBUpdater(syn_model)
+    log = EpisodeLog(tmp_path / "m1" / "run.parquet", CFG)
+    runner = Runner(ListRobot(lambda k: obs[k]), CFG, model=syn_model, policy=random_policy(), updater=updater, log=log)
+    assert runner.run(80).steps == 80
+    episode = load_episode(tmp_path / "m1" / "run.parquet", CFG)
+    assert list(np.flatnonzero(episode.disturbed)) == [10, 35, 60]
+    # The updater holds rows 0..78 (the last one is handed over at the next step) at the buffer's end.
+    n_max = updater._spec.n_max
+    assert list(np.flatnonzero(updater._marks)) == [n_max - 79 + r for r in (10, 35, 60)]
+
+
 def test_stale_or_missing_observations_hold_the_command_and_never_block():
     def obs(k):
         if k < 3:
@@ -134,11 +150,11 @@ def test_an_updater_exception_keeps_the_loop_and_the_last_pb(syn_model):
     calls = {"n": 0}
     real = updater.push
 
-    def push(row, update=True):
+    def push(row, update=True, disturbed=False):
         calls["n"] += 1
         if calls["n"] == 30:
             raise RuntimeError("out of memory")
-        return real(row, update)
+        return real(row, update, disturbed)
 
     updater.push = push
     runner = Runner(sim_robot(), CFG, model=syn_model, policy=random_policy(), updater=updater)

@@ -281,9 +281,9 @@ def _stream(model, episode, init: str | None, rep: Reporter, live: bool):
 
     results = []
     if not live or rep.console is None:
-        return list(updater.stream(episode.x))
+        return list(updater.stream(episode.x, episode.disturbed))
     with Live(console=rep.console, refresh_per_second=8) as view:
-        for r in updater.stream(episode.x):
+        for r in updater.stream(episode.x, episode.disturbed):
             results.append(r)
             if r.step % 5 == 0 or r.step == len(episode) - 1:
                 view.update(table(r))

@@ -29,7 +29,7 @@ from dpmpb.errors import ConfigError
 from dpmpb.losses import batch_loss
 from dpmpb.model import Model
 from dpmpb.network import Layout, Params, expand
-from dpmpb.trainer import dataset_windows, gather
+from dpmpb.trainer import dataset_windows, gather, window_index
 
 FIT_BATCH = 512
 
@@ -147,15 +147,13 @@ def _update_loss(spec: _UpdateSpec, params: Params, windows: jax.Array, p: jax.A
 
 
 @functools.partial(jax.jit, static_argnames="spec")
-def _update(spec: _UpdateSpec, params, buffer, count, p, opt_state, key):
-    """`epochs` MomentumSGD steps on p over `batch` windows drawn from the valid part of the buffer."""
+def _update(spec: _UpdateSpec, params, buffer, pool, n_pool, p, opt_state, key):
+    """`epochs` MomentumSGD steps on p over `batch` windows drawn from the buffer, starting at `pool[:n_pool]`."""
     opt = spec.optimizer()
-    low = spec.n_max - count  # the newest `count` rows are valid; windows must lie inside them
-    high = spec.n_max - spec.width
 
     def one(carry, k):
         p, opt_state = carry
-        starts = jax.random.randint(k, (spec.batch,), low, high + 1)
+        starts = pool[jax.random.randint(k, (spec.batch,), 0, n_pool)]
         windows = jax.vmap(lambda s: jax.lax.dynamic_slice_in_dim(buffer, s, spec.width, axis=0))(starts)
         value, g = jax.value_and_grad(lambda q: _update_loss(spec, params, windows, q))(p)
         updates, opt_state = opt.update(g, opt_state, p)
@@ -227,6 +225,7 @@ class OnlinePBUpdater:
         self.p = jnp.asarray(p0, jnp.float32)
         self._opt_state = self._spec.optimizer().init(self.p)
         self._buffer = np.zeros((self._spec.n_max, self.model.layout.x_dim), np.float32)
+        self._marks = np.zeros(self._spec.n_max, bool)
         self.count = 0
         self._key = jax.random.PRNGKey(self.seed)
         self.history = []
@@ -236,17 +235,33 @@ class OnlinePBUpdater:
         """True once the buffer holds enough steps to update."""
         return self.count >= self._start
 
-    def push(self, row: np.ndarray, update: bool = True) -> UpdateResult:
-        """Add one step `x = (s, u)` (data units, `(S + U,)`) and, once `ready` (and if `update`), update p."""
+    def push(self, row: np.ndarray, update: bool = True, disturbed: bool = False) -> UpdateResult:
+        """Add one step `x = (s, u)` (data units, `(S + U,)`) and, once `ready` (and if `update`), update p.
+
+        `disturbed`: the row's observation was moved by something the model cannot see (`data.DISTURBED`); windows
+        that would predict it are not drawn, as in training. While every window would, p waits (loss None).
+        """
         z = self.model.normalizer.encode(np.asarray(row, np.float64)[None])[0]
         self._buffer[:-1] = self._buffer[1:]
         self._buffer[-1] = z
+        self._marks[:-1] = self._marks[1:]
+        self._marks[-1] = bool(disturbed)
         self.count = min(self.count + 1, self._spec.n_max)
         loss = None
-        if self.ready and update:
+        pool = self.window_starts() if self.ready and update else np.zeros(0, np.int32)
+        if len(pool):
             self._key, k = jax.random.split(self._key)
+            padded = np.full(self._spec.n_max - self._spec.width + 1, pool[-1], np.int32)
+            padded[: len(pool)] = pool
             self.p, self._opt_state, value = _update(
-                self._spec, self.model.params, jnp.asarray(self._buffer), self.count, self.p, self._opt_state, k
+                self._spec,
+                self.model.params,
+                jnp.asarray(self._buffer),
+                padded,
+                np.int32(len(pool)),
+                self.p,
+                self._opt_state,
+                k,
             )
             loss = float(value)
         p = np.asarray(self.p)
@@ -255,10 +270,19 @@ class OnlinePBUpdater:
         self.history.append(result)
         return result
 
-    def stream(self, x: np.ndarray) -> Iterator[UpdateResult]:
-        """Push every row of `x` `(T, S + U)` in turn."""
-        for row in x:
-            yield self.push(row)
+    def stream(self, x: np.ndarray, disturbed: np.ndarray | None = None) -> Iterator[UpdateResult]:
+        """Push every row of `x` `(T, S + U)` in turn (with its `disturbed` mark, `Episode.disturbed`)."""
+        for t, row in enumerate(x):
+            yield self.push(row, disturbed=disturbed is not None and bool(disturbed[t]))
+
+    def window_starts(self) -> np.ndarray:
+        """Buffer rows where an update may start a window.
+
+        Inside the valid (newest `count`) rows, and not predicting a row marked disturbed (`trainer.window_index`).
+        """
+        low = self._spec.n_max - self.count
+        rows = window_index(np.array([self.count]), self._spec.width, 1, [self._marks[low:]], self._spec.n_burn)
+        return (low + rows[:, 1]).astype(np.int32)
 
     def trajectory(self) -> np.ndarray:
         """PB after every pushed step, `(T, P)`."""

@@ -278,19 +278,19 @@ class InlineUpdater:
         self.updates = 0
         self.errors: list[str] = []
 
-    def _push(self, rows: list[np.ndarray]) -> None:
+    def _push(self, rows: list[tuple[np.ndarray, bool]]) -> None:
         try:
-            for r in rows[:-1]:
-                self.updater.push(r, update=False)
-            result = self.updater.push(rows[-1])
+            for r, disturbed in rows[:-1]:
+                self.updater.push(r, update=False, disturbed=disturbed)
+            result = self.updater.push(rows[-1][0], disturbed=rows[-1][1])
             self.p, self.cls, self.distance = result.p, result.cls, result.distance
             self.updates += result.loss is not None
         except Exception as err:  # the loop goes on with the last good p
             self.errors.append(f"{type(err).__name__}: {err}")
 
-    def put(self, row: np.ndarray) -> None:
-        """Hand over one step `x = (s, u)` and update."""
-        self._push([np.asarray(row, np.float64)])
+    def put(self, row: np.ndarray, disturbed: bool = False) -> None:
+        """Hand over one step `x = (s, u)` (its observation `disturbed` or not) and update."""
+        self._push([(np.asarray(row, np.float64), bool(disturbed))])
 
     def close(self, wait: float = 10.0) -> None:
         """Nothing runs beside the loop."""
@@ -308,9 +308,9 @@ class BackgroundUpdater(InlineUpdater):
         self._thread = threading.Thread(target=self._run, name="dpmpb-pb-updater", daemon=True)
         self._thread.start()
 
-    def put(self, row: np.ndarray) -> None:
-        """Hand over one step `x = (s, u)`."""
-        self._queue.put(np.asarray(row, np.float64))
+    def put(self, row: np.ndarray, disturbed: bool = False) -> None:
+        """Hand over one step `x = (s, u)` (its observation `disturbed` or not)."""
+        self._queue.put((np.asarray(row, np.float64), bool(disturbed)))
 
     def _run(self) -> None:
         while True:
@@ -420,7 +420,7 @@ class Runner:
         robot, period = self.robot, self.robot.period
         u_last = self.safe_u.copy()
         state = None if self._tracker is None else self._tracker.zero
-        x_prev, pred, last_stamp = None, None, None
+        x_prev, pred, last_stamp, prev_disturbed = None, None, None, False
         wall0 = time.perf_counter()
         t0 = robot.now()
         try:
@@ -449,11 +449,11 @@ class Runner:
                         if d > self.detector.calibration_for(p)[1]["_all"].threshold:
                             report.anomalies.append(k)
                     if self.background is not None and x_prev is not None:
-                        self.background.put(x_prev)
+                        self.background.put(x_prev, prev_disturbed)
                         extra.update(pb_class=self.background.cls, pb_distance=self.background.distance)
                     if p is not None:
                         extra.update({f"pb_{i}": float(v) for i, v in enumerate(p)})
-                    x_prev = np.concatenate([s_t, u])
+                    x_prev, prev_disturbed = np.concatenate([s_t, u]), bool(extra.get(DISTURBED, 0))
                     u_last = u
                 robot.send(u)
                 elapsed = time.perf_counter() - start

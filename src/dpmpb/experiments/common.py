@@ -260,9 +260,11 @@ def learn(
     return Learned(model, held, p_unseen, {cls: traj[-1] for cls, traj in trajectories})
 
 
-def stream(model: Model, x: np.ndarray, p0: np.ndarray | str | None = None) -> list:
-    """Push an episode through a fresh Online PB Updater; the step results."""
-    return list(OnlinePBUpdater(model, p0=p0).stream(x))
+def stream(
+    model: Model, x: np.ndarray, p0: np.ndarray | str | None = None, disturbed: np.ndarray | None = None
+) -> list:
+    """Push an episode (its rows marked `disturbed`, if any) through a fresh Online PB Updater; the step results."""
+    return list(OnlinePBUpdater(model, p0=p0).stream(x, disturbed))
 
 
 def online_recognition(
@@ -271,7 +273,7 @@ def online_recognition(
     """Stream each held-out episode through the updater; (figures, PB trajectories for the map)."""
     per, trajectories = [], []
     for ep in episodes.episodes:
-        results = stream(model, ep.x)
+        results = stream(model, ep.x, disturbed=ep.disturbed)
         classes = [r.cls for r in results]
         per.append(
             {
