@@ -9,7 +9,7 @@ from dpmpb.experiments import balance, run_experiment
 KNOWN_FAILURE = "is not better than the PD tuned over the full grid"
 """The one ordering allowed to fail: the PD tuned over both signs of its gains (a negative kd, which no one would
 choose by hand) damps the sway about as well as DPMPB. Quick run 0.076 against DPMPB's 0.075; full runs 0.075
-against 0.071 and 0.080 (experiment seeds 0 and 1): it holds or fails with the seed."""
+against 0.071 and 0.073 (experiment seeds 0 and 1): it holds only narrowly."""
 
 
 @pytest.fixture(scope="module")

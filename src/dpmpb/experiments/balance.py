@@ -79,7 +79,7 @@ PUSH_EVERY = 25
 Without pushes the model had never seen the body sway freely after one: one step after the evaluation push it
 predicted the ZMP back at 0 mm while it stayed 37 mm forward (its one-step error in its own data: 0.8 mm). Trained
 with marked pushes (full runs, experiment seeds 0 and 1) it errs there by 1.3 and 1.8 mm, and E_z with DPMPB went
-from 0.086 and 0.090 to 0.072 and 0.080, below the tuned PD's 0.086. Unmarked random pushes had made it worse
+from 0.086 and 0.090 to 0.071 and 0.073, below the tuned PD's 0.086. Unmarked random pushes had made it worse
 (0.106, 0.111): the trainer then tries to predict the unpredictable push and blurs everything else."""
 SHUFFLES = 500
 """Label permutations for the chance level of the PB-to-posture map."""
