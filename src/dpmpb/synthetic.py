@@ -57,33 +57,40 @@ def rollout(
     The sensed q and dq carry Gaussian measurement noise of std `noise` (the controller sees the noisy values).
     The recording starts after `SETTLE` unrecorded steps of the same inputs, in the plant's usual operating range.
     """
-    q = rng.uniform(-0.5, 0.5, 2)
-    dq = rng.uniform(-0.5, 0.5, 2)
-    for _ in range(SETTLE):
-        q, dq = plant_step(q, dq, rng.uniform(-1.0, 1.0, 2) if policy == "random" else feedback_policy(q, dq), mass)
-    rows = []
-    for _ in range(steps):
-        s = np.concatenate([q, dq]) + noise * rng.normal(size=4)
-        tau = rng.uniform(-1.0, 1.0, 2) if policy == "random" else feedback_policy(s[:2], s[2:])
-        rows.append(np.concatenate([s, tau]))
-        q, dq = plant_step(q, dq, tau, mass)
-    return np.asarray(rows)
+    return _episode(mass, steps, rng, policy, noise)[0]
 
 
 def kicked_rollout(
     mass: float, steps: int, rng: np.random.Generator, every: int = 20, kick: float = 1.0, noise: float = NOISE
 ) -> tuple[np.ndarray, np.ndarray]:
-    """A random-input episode `(steps, 6)` kicked every `every` steps, and its `disturbed` column `(steps,)`.
+    """A random-input episode as `rollout`, kicked every `every` steps, and its `disturbed` column `(steps,)`.
 
     A kick adds +-`kick` to each velocity (a push the model cannot see); the column is 1 on each row a kick moved.
     """
-    q, dq = rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.5, 0.5, 2)
+    return _episode(mass, steps, rng, "random", noise, every, kick)
+
+
+def _episode(
+    mass: float,
+    steps: int,
+    rng: np.random.Generator,
+    policy: str,
+    noise: float,
+    kick_every: int | None = None,
+    kick: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(rows `(steps, 6)`, disturbed `(steps,)`) of `rollout`, with a kick every `kick_every` steps if given."""
+    q = rng.uniform(-0.5, 0.5, 2)
+    dq = rng.uniform(-0.5, 0.5, 2)
+    for _ in range(SETTLE):
+        q, dq = plant_step(q, dq, rng.uniform(-1.0, 1.0, 2) if policy == "random" else feedback_policy(q, dq), mass)
     rows, flags = [], np.zeros(steps)
     for t in range(steps):
-        tau = rng.uniform(-1.0, 1.0, 2)
-        rows.append(np.concatenate([np.concatenate([q, dq]) + noise * rng.normal(size=4), tau]))
+        s = np.concatenate([q, dq]) + noise * rng.normal(size=4)
+        tau = rng.uniform(-1.0, 1.0, 2) if policy == "random" else feedback_policy(s[:2], s[2:])
+        rows.append(np.concatenate([s, tau]))
         q, dq = plant_step(q, dq, tau, mass)
-        if t % every == every // 2 and t + 1 < steps:
+        if kick_every and t % kick_every == kick_every // 2 and t + 1 < steps:
             dq = dq + kick * rng.choice((-1.0, 1.0), 2)
             flags[t + 1] = 1
     return np.asarray(rows), flags

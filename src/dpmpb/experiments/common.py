@@ -232,20 +232,20 @@ def learn(
     5. the PB map with the online trajectories and the unseen conditions' PB (`pb.png`).
     """
     exp.step(f"collecting {episodes} episodes of {steps} steps for each of {len(conditions)} {what}s")
-    motion_of = {"motion": motion, "step": step, "policy": policy, "reset_options": reset_options}
-    dataset = collect_conditions(exp, entry, config, conditions, episodes, steps, **motion_of)
+    recording = {"motion": motion, "step": step, "policy": policy, "reset_options": reset_options}
+    dataset = collect_conditions(exp, entry, config, conditions, episodes, steps, **recording)
     exp.step("training (structure selection, then the final network)")
     model = train_and_map(exp, dataset, config)
 
     exp.step(f"fitting the PB of the unseen {', '.join(unseen)} with W frozen")
     new = collect_conditions(
-        exp, entry, config, unseen, unseen_episodes, steps, exp.out / "unseen", seed_offset=50_000, **motion_of
+        exp, entry, config, unseen, unseen_episodes, steps, exp.out / "unseen", seed_offset=50_000, **recording
     )
     p_unseen = {c: fit_pb(model, new.subset([i for i, e in enumerate(new.episodes) if e.cls == c]))[0] for c in unseen}
 
     exp.step(f"online recognition of a new episode of every {what}")
     held = collect_conditions(
-        exp, entry, config, conditions, 1, online_steps, exp.out / "held_out", seed_offset=70_000, **motion_of
+        exp, entry, config, conditions, 1, online_steps, exp.out / "held_out", seed_offset=70_000, **recording
     )
     figures, trajectories = online_recognition(exp, model, held)
     exp.record(**figures)
