@@ -106,6 +106,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=200, help="timed control steps (at least 100 for the record)")
     ap.add_argument("--no-torch", action="store_true", help="skip the PyTorch reference")
     args = ap.parse_args()
+    from dpmpb import native
+
     ms, epochs, compile_s = time_ours(args.preset, args.steps)
     torch_ms = None if args.no_torch else time_torch(args.preset, max(100, args.steps // 2))
     row = {
@@ -115,6 +117,8 @@ def main() -> None:
         "ratio": None if torch_ms is None else round(torch_ms / ms, 2),
         "epochs_per_step": epochs,
         "compile_s": round(compile_s, 2),
+        "native": native.available(),
+        "threads": native.threads(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
     print(json.dumps(row))

@@ -83,8 +83,9 @@ CASES = {
 }
 
 
+@pytest.mark.parametrize("native", [False, True], ids=["jax", "native"])
 @pytest.mark.parametrize("case", list(CASES))
-def test_compiled_plan_chooses_what_a_plain_implementation_chooses(case):
+def test_compiled_plan_chooses_what_a_plain_implementation_chooses(case, native):
     model_cfg, outputs, terms, normalize = CASES[case]
     cfg = synthetic.config(model=model_cfg)
     layout = make_layout(cfg, outputs)
@@ -93,7 +94,15 @@ def test_compiled_plan_chooses_what_a_plain_implementation_chooses(case):
     horizon = 4
     objective = objective_from_terms([ObjectiveTerm(**t) for t in terms], cfg, outputs, norm, horizon)
     spec = MpcSpec(
-        layout, horizon, n_batch=4, n_epoch=5, gamma_max=2.0, normalize_grad=normalize, lo=(-1.0, -0.5), hi=(1.0, 0.8)
+        layout,
+        horizon,
+        n_batch=4,
+        n_epoch=5,
+        gamma_max=2.0,
+        normalize_grad=normalize,
+        lo=(-1.0, -0.5),
+        hi=(1.0, 0.8),
+        native=native,
     )
     keys = jax.random.split(jax.random.PRNGKey(2), 8)
     state = tuple(0.5 * jax.random.normal(k, (n,)) for k, n in zip(keys[:4], (5, 5, 4, 4), strict=True))
@@ -102,7 +111,7 @@ def test_compiled_plan_chooses_what_a_plain_implementation_chooses(case):
     u_prev, t = jnp.array([0.2, -0.1]), jnp.int32(3)
     refs = {k: jnp.asarray(v) for k, v in objective.refs({"q": [0.3, 0.1]} if "variance" in case else None).items()}
 
-    plan = jax.jit(lambda *a: stm_plan(prepare(params, layout), spec, objective, *a))(
+    plan = jax.jit(lambda *a: stm_plan(prepare(params, layout, native=native), spec, objective, *a))(
         state, s_t, p, u0, u_prev, refs, t
     )
     u, losses = plain_plan(params, layout, objective, spec, state, s_t, p, u0, u_prev, refs, t)

@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import dpmpb.native
 from dpmpb import network
 from dpmpb.config import ControlConfig
 from dpmpb.model import Model
@@ -64,6 +65,8 @@ class MpcSpec:
     """Lower control bounds `(U,)`, normalised units."""
     hi: tuple[float, ...]
     """Upper control bounds `(U,)`, normalised units."""
+    native: bool = False
+    """Run the forward and backward passes as the native CPU kernels (`dpmpb.native`; needs `prepare(native=True)`)."""
 
     @property
     def gammas(self) -> np.ndarray:
@@ -87,14 +90,17 @@ class Plan(NamedTuple):
 
 
 # -- the network, split for control ------------------------------------------------------------------------------------
-def prepare(params: Params, layout: Layout) -> FastParams:
-    """Weights for `stm_plan`: the first layer split by input, the LSTMs split into input and recurrent parts."""
+def prepare(params: Params, layout: Layout, native: bool = False) -> FastParams:
+    """Weights for `stm_plan`: the first layer split by input, the LSTMs split into input and recurrent parts.
+
+    `native`: also the one vector the native kernels read (`"packed"`).
+    """
     s, u = layout.s_dim, layout.u_dim
     e3, l1 = layout.units[2], layout.units[3]
     w0, lstm1, lstm2 = params["enc"][0]["w"], params["lstm1"]["w"], params["lstm2"]["w"]
     pos, idx = layout.feedback()
     n_y = params["out"]["w"].shape[1]
-    return {
+    fp = {
         "w0s": w0[:s],
         "w0u": w0[s : s + u],
         "w0p": w0[s + u :],
@@ -120,6 +126,9 @@ def prepare(params: Params, layout: Layout) -> FastParams:
         "wo": params["out"]["w"],
         "bo": params["out"]["b"],
     }
+    if native:
+        fp["packed"] = dpmpb.native.pack(fp)
+    return fp
 
 
 def _tdot(x: jax.Array, w: jax.Array) -> jax.Array:
@@ -264,13 +273,29 @@ def stm_plan(
     lay = spec.layout
     lo, hi, gammas = jnp.asarray(spec.lo), jnp.asarray(spec.hi), jnp.asarray(spec.gammas)
     st = _start(fp, lay, state, s_t, p)
+    if spec.native:
+        size = dpmpb.native.sizes(lay.u_dim, fp["wo"].shape[1], lay.units)
+        start = jnp.concatenate([st.base0, st.base1, *state])
+
+        def forward(u):
+            return dpmpb.native.forward(fp["packed"], start, u, size)
+
+        def backward(res, k, dy):
+            return dpmpb.native.backward(fp["packed"], start, res, k, dy, size)
+    else:
+
+        def forward(u):
+            return _forward(fp, st, u)
+
+        def backward(res, k, dy):
+            return _backward(fp, lay, res, k, dy)
 
     def loss(y, u):
         return objective(rollout_of(lay, y, u, s_t, u_prev, t), refs)
 
     def gradient(ys, res, k, u):
         dy, du = jax.grad(loss, (0, 1))(ys[k], u)
-        g = _backward(fp, lay, res, k, dy) + du
+        g = backward(res, k, dy) + du
         if spec.normalize_grad:
             norm = jnp.sqrt(jnp.sum(g * g))
             g = jnp.where(norm > 0, g / jnp.where(norm > 0, norm, 1.0), 0.0)
@@ -278,14 +303,14 @@ def stm_plan(
 
     def epoch(u, y, value, g):
         cand = jnp.clip(u[None] - gammas[:, None, None] * g[None], lo, hi)
-        y_all, res = _forward(fp, st, cand)
+        y_all, res = forward(cand)
         values = jax.vmap(loss)(y_all, cand)
         k = jnp.argmin(values)
         better = values[k] < value
         chosen = (jnp.where(better, cand[k], u), jnp.where(better, y_all[k], y), jnp.minimum(values[k], value))
         return chosen, better, y_all, res, k
 
-    ys, res = _forward(fp, st, u_init[None])
+    ys, res = forward(u_init[None])
     y0 = ys[0]
     value0 = loss(y0, u_init)
     g0 = gradient(ys, res, 0, u_init)
@@ -422,8 +447,9 @@ class Controller:
                 normalize_grad=self.config.normalize_grad,
                 lo=tuple(self._lo.tolist()),
                 hi=tuple(self._hi.tolist()),
+                native=dpmpb.native.available(),
             )
-            self._fp = prepare(model.params, layout)
+            self._fp = prepare(model.params, layout, native=spec.native)
             self._call = functools.partial(_stm_call, spec, objective, self._units)
         else:
             self._call = functools.partial(_ctm_call, layout, self._units)

@@ -1,0 +1,611 @@
+// The controller's two hot loops as XLA FFI custom calls for the CPU (dpmpb/native.py builds and registers them).
+//
+// dpmpb_mpc_forward: expand B candidate control sequences through the network (dpmpb/control.py `_forward`), keeping
+// what the backward pass needs; the candidates are split between threads (each runs its rows through every step, so
+// the threads meet once per call). dpmpb_mpc_backward: d(loss)/d(u_seq) of one candidate from its stored activations
+// (dpmpb/control.py `_backward`). Same arithmetic as the JAX versions, arranged for a few rows on a CPU: register-
+// blocked AVX2 products with the bias and activation applied on the rows just written, weights used in place.
+//
+// Weights: one float32 vector, packed by dpmpb/native.py `pack` in the order of `Net` below.
+// Start: [base0 (e1) | base1 (e1) | h1 (l1) | c1 (l1) | h2 (l2) | c2 (l2)]: the first layer's pre-activation without
+// the u and fed-back terms at step 0 and at later steps, and the initial LSTM state.
+
+#include <immintrin.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
+#include <cstdint>
+#include <cstdlib>
+#include <cstring>
+#include <functional>
+#include <mutex>
+#include <thread>
+#include <vector>
+
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace {
+
+// ---- sizes and offsets ------------------------------------------------------------------------------------------
+struct Sizes {
+  int64_t U, NY, e1, e2, e3, l1, l2, d1, d2, d3;
+};
+
+// The forward pass reads each matrix W (K, N) as panels of 16 columns (see `gemm`).
+constexpr int64_t kPanel = 16;
+
+inline int64_t panels(int64_t n) { return (n + kPanel - 1) / kPanel; }
+
+struct Mat {
+  const float* rows;    // (K, N) row-major: the backward pass's products with W transposed
+  const float* panels;  // the forward pass's layout
+  int64_t K, N;
+};
+
+struct Net {  // the network's matrices (in, out) and biases
+  Mat w0, w1, w2, lw1, lw2, dw0, dw1, dw2, wo;
+  const float *b1, *b2, *lb1, *lb2, *db0, *db1, *db2, *bo;
+};
+
+// Packed by dpmpb/native.py `pack`: every matrix row-major, then the biases, then every matrix as panels.
+struct Shape {
+  int64_t K, N;
+};
+
+std::vector<Shape> matrices(const Sizes& z) {
+  return {{z.U + z.NY, z.e1}, {z.e1, z.e2}, {z.e2, z.e3}, {z.e3 + z.l1, 4 * z.l1}, {z.l1 + z.l2, 4 * z.l2},
+          {z.l2, z.d1},       {z.d1, z.d2}, {z.d2, z.d3}, {z.d3, z.NY}};
+}
+
+std::vector<int64_t> biases(const Sizes& z) { return {z.e2, z.e3, 4 * z.l1, 4 * z.l2, z.d1, z.d2, z.d3, z.NY}; }
+
+int64_t packed_size(const Sizes& z) {
+  int64_t n = 0;
+  for (auto m : matrices(z)) n += m.K * m.N + m.K * panels(m.N) * kPanel;
+  for (auto b : biases(z)) n += b;
+  return n;
+}
+
+Net unpack(const float* p, const Sizes& z) {
+  auto ms = matrices(z);
+  auto bs = biases(z);
+  std::vector<Mat> mat(ms.size());
+  for (size_t i = 0; i < ms.size(); ++i) {
+    mat[i] = Mat{p, nullptr, ms[i].K, ms[i].N};
+    p += ms[i].K * ms[i].N;
+  }
+  std::vector<const float*> bias(bs.size());
+  for (size_t i = 0; i < bs.size(); ++i) {
+    bias[i] = p;
+    p += bs[i];
+  }
+  for (size_t i = 0; i < ms.size(); ++i) {
+    mat[i].panels = p;
+    p += ms[i].K * panels(ms[i].N) * kPanel;
+  }
+  return Net{mat[0],  mat[1],  mat[2],  mat[3],  mat[4],  mat[5],  mat[6],  mat[7], mat[8],
+             bias[0], bias[1], bias[2], bias[3], bias[4], bias[5], bias[6], bias[7]};
+}
+
+// Per (candidate, step) record: the inputs and activations of one step, laid out so that each layer's input is
+// contiguous ([u | y_prev], [a2 | h1_prev], [h1 | h2_prev]).
+struct Rec {
+  int64_t x0, a0, a1, a2, h1p, h1, h2p, gt1, gt2, c1, tc1, c2, tc2, h2, o0, o1, o2, size;
+};
+
+Rec record(const Sizes& z) {
+  Rec r;
+  int64_t at = 0;
+  auto put = [&at](int64_t n) {
+    int64_t o = at;
+    at += n;
+    return o;
+  };
+  r.x0 = put(z.U + z.NY);
+  r.a0 = put(z.e1);
+  r.a1 = put(z.e2);
+  r.a2 = put(z.e3);
+  r.h1p = put(z.l1);
+  r.h1 = put(z.l1);
+  r.h2p = put(z.l2);
+  r.gt1 = put(4 * z.l1);  // activated gates: sigmoid(i), sigmoid(f), tanh(g), sigmoid(o)
+  r.gt2 = put(4 * z.l2);
+  r.c1 = put(z.l1);
+  r.tc1 = put(z.l1);
+  r.c2 = put(z.l2);
+  r.tc2 = put(z.l2);
+  r.h2 = put(z.l2);
+  r.o0 = put(z.d1);
+  r.o1 = put(z.d2);
+  r.o2 = put(z.d3);
+  r.size = at;
+  return r;
+}
+
+// ---- elementwise ----------------------------------------------------------------------------------------------
+// tanh as Eigen's (and XLA's CPU backend's) rational approximation, so the results match the JAX path closely.
+constexpr float kClamp = 7.99881172180175781f;
+constexpr float kA[7] = {4.89352455891786e-03f, 6.37261928875436e-04f, 1.48572235717979e-05f,
+                         5.12229709037114e-08f, -8.60467152213735e-11f, 2.00018790482477e-13f,
+                         -2.76076847742355e-16f};
+constexpr float kB[4] = {4.89352518554385e-03f, 2.26843463243900e-03f, 1.18534705686654e-04f,
+                         1.19825839466702e-06f};
+
+inline float tanh1(float v) {
+  if (std::fabs(v) < 0.0004f) return v;
+  float x = std::fmin(std::fmax(v, -kClamp), kClamp), x2 = x * x;
+  float p = std::fma(x2, kA[6], kA[5]);
+  for (int i = 4; i >= 0; --i) p = std::fma(x2, p, kA[i]);
+  float q = std::fma(x2, kB[3], kB[2]);
+  q = std::fma(x2, q, kB[1]);
+  q = std::fma(x2, q, kB[0]);
+  return x * p / q;
+}
+
+#ifdef __AVX2__
+inline __m256 tanh8(__m256 v) {
+  const __m256 sign = _mm256_set1_ps(-0.0f);
+  __m256 tiny = _mm256_cmp_ps(_mm256_andnot_ps(sign, v), _mm256_set1_ps(0.0004f), _CMP_LT_OQ);
+  __m256 x = _mm256_max_ps(_mm256_min_ps(v, _mm256_set1_ps(kClamp)), _mm256_set1_ps(-kClamp));
+  __m256 x2 = _mm256_mul_ps(x, x);
+  __m256 p = _mm256_fmadd_ps(x2, _mm256_set1_ps(kA[6]), _mm256_set1_ps(kA[5]));
+  for (int i = 4; i >= 0; --i) p = _mm256_fmadd_ps(x2, p, _mm256_set1_ps(kA[i]));
+  __m256 q = _mm256_fmadd_ps(x2, _mm256_set1_ps(kB[3]), _mm256_set1_ps(kB[2]));
+  q = _mm256_fmadd_ps(x2, q, _mm256_set1_ps(kB[1]));
+  q = _mm256_fmadd_ps(x2, q, _mm256_set1_ps(kB[0]));
+  return _mm256_blendv_ps(_mm256_div_ps(_mm256_mul_ps(x, p), q), v, tiny);
+}
+#endif
+
+void tanh_inplace(float* a, int64_t n) {
+  int64_t i = 0;
+#ifdef __AVX2__
+  for (; i + 8 <= n; i += 8) _mm256_storeu_ps(a + i, tanh8(_mm256_loadu_ps(a + i)));
+#endif
+  for (; i < n; ++i) a[i] = tanh1(a[i]);
+}
+
+// sigmoid(x) = (1 + tanh(x / 2)) / 2
+void sigmoid_inplace(float* a, int64_t n) {
+  int64_t i = 0;
+#ifdef __AVX2__
+  const __m256 half = _mm256_set1_ps(0.5f);
+  for (; i + 8 <= n; i += 8) {
+    __m256 t = tanh8(_mm256_mul_ps(_mm256_loadu_ps(a + i), half));
+    _mm256_storeu_ps(a + i, _mm256_fmadd_ps(t, half, half));
+  }
+#endif
+  for (; i < n; ++i) a[i] = 0.5f * tanh1(0.5f * a[i]) + 0.5f;
+}
+
+// ---- products -------------------------------------------------------------------------------------------------
+// The forward pass reads W (K, N) as panels of 16 columns, panel p = W[:, 16p:16p+16] stored K x 16 contiguously
+// (zero columns past N): the product streams through memory in order, and a panel (16 KB for K = 256) stays in L1
+// while every block of rows uses it.
+#ifdef __AVX2__
+// Y[r, 0:16] = init + X[r, :K] @ panel, r < MR; KS accumulator sets (alternate k) keep enough FMAs in flight for
+// few rows. m0, m1: the columns to store (fewer than 16 in the last panel of a matrix whose N is not a multiple).
+template <int MR, int KS>
+inline void panel_rows(int64_t K, const float* X, int64_t ldx, const float* P, const float* init, float* Y,
+                       int64_t ldy, __m256i m0, __m256i m1, bool full) {
+  __m256 acc[KS][MR][2];
+  __m256 b0 = init ? _mm256_maskload_ps(init, m0) : _mm256_setzero_ps();
+  __m256 b1 = init ? _mm256_maskload_ps(init + 8, m1) : _mm256_setzero_ps();
+#pragma GCC unroll 8
+  for (int r = 0; r < MR; ++r) {
+    acc[0][r][0] = b0;
+    acc[0][r][1] = b1;
+#pragma GCC unroll 4
+    for (int s = 1; s < KS; ++s) acc[s][r][0] = acc[s][r][1] = _mm256_setzero_ps();
+  }
+  int64_t k = 0;
+  for (; k + KS <= K; k += KS) {
+#pragma GCC unroll 4
+    for (int s = 0; s < KS; ++s) {
+      const float* w = P + (k + s) * kPanel;
+      __m256 w0 = _mm256_loadu_ps(w), w1 = _mm256_loadu_ps(w + 8);
+#pragma GCC unroll 8
+      for (int r = 0; r < MR; ++r) {
+        __m256 a = _mm256_broadcast_ss(X + r * ldx + k + s);
+        acc[s][r][0] = _mm256_fmadd_ps(a, w0, acc[s][r][0]);
+        acc[s][r][1] = _mm256_fmadd_ps(a, w1, acc[s][r][1]);
+      }
+    }
+  }
+  for (; k < K; ++k) {
+    const float* w = P + k * kPanel;
+    __m256 w0 = _mm256_loadu_ps(w), w1 = _mm256_loadu_ps(w + 8);
+#pragma GCC unroll 8
+    for (int r = 0; r < MR; ++r) {
+      __m256 a = _mm256_broadcast_ss(X + r * ldx + k);
+      acc[0][r][0] = _mm256_fmadd_ps(a, w0, acc[0][r][0]);
+      acc[0][r][1] = _mm256_fmadd_ps(a, w1, acc[0][r][1]);
+    }
+  }
+#pragma GCC unroll 8
+  for (int r = 0; r < MR; ++r) {
+    __m256 y0 = acc[0][r][0], y1 = acc[0][r][1];
+#pragma GCC unroll 4
+    for (int s = 1; s < KS; ++s) {
+      y0 = _mm256_add_ps(y0, acc[s][r][0]);
+      y1 = _mm256_add_ps(y1, acc[s][r][1]);
+    }
+    if (full) {
+      _mm256_storeu_ps(Y + r * ldy, y0);
+      _mm256_storeu_ps(Y + r * ldy + 8, y1);
+    } else {
+      _mm256_maskstore_ps(Y + r * ldy, m0, y0);
+      _mm256_maskstore_ps(Y + r * ldy + 8, m1, y1);
+    }
+  }
+}
+
+inline __m256i lane_mask(int64_t valid) {  // lanes i < valid
+  const __m256i lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+  return _mm256_cmpgt_epi32(_mm256_set1_epi32(static_cast<int>(valid)), lanes);
+}
+#endif
+
+// Y[r, :N] = init + X[r, :K] @ W, r < M; `P` W's panels; init a row broadcast to every row (a bias), or zero.
+void gemm(int64_t M, int64_t K, int64_t N, const float* X, int64_t ldx, const float* P, const float* init, float* Y,
+          int64_t ldy) {
+  const int64_t blocks = (M + 5) / 6;  // blocks of rows as even as possible, at most 6 rows (12 accumulators)
+  for (int64_t p = 0; p < panels(N); ++p) {
+    const int64_t n = p * kPanel, valid = N - n < kPanel ? N - n : kPanel;
+    const float* panel = P + p * K * kPanel;
+    const float* in = init ? init + n : nullptr;
+#ifdef __AVX2__
+    const __m256i m0 = lane_mask(valid), m1 = lane_mask(valid - 8);
+    const bool full = valid == kPanel;
+    for (int64_t i = 0, r0 = 0; i < blocks; ++i) {
+      const int64_t r1 = M * (i + 1) / blocks;
+      const float* x = X + r0 * ldx;
+      float* y = Y + r0 * ldy + n;
+      switch (r1 - r0) {
+        case 1: panel_rows<1, 4>(K, x, ldx, panel, in, y, ldy, m0, m1, full); break;
+        case 2: panel_rows<2, 2>(K, x, ldx, panel, in, y, ldy, m0, m1, full); break;
+        case 3: panel_rows<3, 2>(K, x, ldx, panel, in, y, ldy, m0, m1, full); break;
+        case 4: panel_rows<4, 1>(K, x, ldx, panel, in, y, ldy, m0, m1, full); break;
+        case 5: panel_rows<5, 1>(K, x, ldx, panel, in, y, ldy, m0, m1, full); break;
+        default: panel_rows<6, 1>(K, x, ldx, panel, in, y, ldy, m0, m1, full); break;
+      }
+      r0 = r1;
+    }
+#else
+    for (int64_t r = 0; r < M; ++r) {
+      float* y = Y + r * ldy + n;
+      for (int64_t c = 0; c < valid; ++c) y[c] = in ? in[c] : 0.0f;
+      for (int64_t k = 0; k < K; ++k) {
+        const float a = X[r * ldx + k];
+        for (int64_t c = 0; c < valid; ++c) y[c] += a * panel[k * kPanel + c];
+      }
+    }
+#endif
+  }
+}
+
+// y[k] = sum_n g[n] W[k, n] (+ add[k]), k < K: the product with W transposed, W used in place.
+void gemv_t(int64_t K, int64_t N, const float* W, const float* g, float* y) {
+  int64_t k = 0;
+#ifdef __AVX2__
+  for (; k + 4 <= K; k += 4) {
+    const float* w = W + k * N;
+    __m256 a0 = _mm256_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
+    int64_t n = 0;
+    for (; n + 8 <= N; n += 8) {
+      __m256 gv = _mm256_loadu_ps(g + n);
+      a0 = _mm256_fmadd_ps(gv, _mm256_loadu_ps(w + n), a0);
+      a1 = _mm256_fmadd_ps(gv, _mm256_loadu_ps(w + N + n), a1);
+      a2 = _mm256_fmadd_ps(gv, _mm256_loadu_ps(w + 2 * N + n), a2);
+      a3 = _mm256_fmadd_ps(gv, _mm256_loadu_ps(w + 3 * N + n), a3);
+    }
+    // horizontal sums of the four accumulators into one vector of 4
+    __m256 s01 = _mm256_hadd_ps(a0, a1), s23 = _mm256_hadd_ps(a2, a3);
+    __m256 s = _mm256_hadd_ps(s01, s23);
+    __m128 r = _mm_add_ps(_mm256_castps256_ps128(s), _mm256_extractf128_ps(s, 1));
+    alignas(16) float out[4];
+    _mm_store_ps(out, r);
+    for (int i = 0; i < 4; ++i) {
+      float v = out[i];
+      for (int64_t m = n; m < N; ++m) v += g[m] * w[i * N + m];
+      y[k + i] = v;
+    }
+  }
+#endif
+  for (; k < K; ++k) {
+    const float* w = W + k * N;
+    float v = 0.0f;
+    for (int64_t n = 0; n < N; ++n) v += g[n] * w[n];
+    y[k] = v;
+  }
+}
+
+// ---- threads ------------------------------------------------------------------------------------------------------
+// A few persistent workers that spin a while after each task (a control step's next call comes within
+// microseconds) and then sleep. One caller at a time; a concurrent caller runs its work alone.
+class Pool {
+ public:
+  explicit Pool(int workers) {
+    for (int i = 0; i < workers; ++i) threads_.emplace_back([this, i] { loop(i + 1); });
+  }
+  ~Pool() {
+    {
+      std::lock_guard<std::mutex> lk(m_);
+      stop_ = true;
+      gen_.fetch_add(1);
+    }
+    cv_.notify_all();
+    for (auto& t : threads_) t.join();
+  }
+  int size() const { return static_cast<int>(threads_.size()) + 1; }
+
+  // task(i) for i < n (n <= size()), i = 0 on the calling thread; false (nothing run) if another caller has it.
+  bool run(int n, const std::function<void(int)>& task) {
+    std::unique_lock<std::mutex> busy(busy_, std::try_to_lock);
+    if (!busy.owns_lock()) return false;
+    task_ = &task;
+    active_ = n;
+    pending_.store(n - 1, std::memory_order_relaxed);
+    {
+      std::lock_guard<std::mutex> lk(m_);
+      gen_.fetch_add(1, std::memory_order_release);
+    }
+    cv_.notify_all();
+    task(0);
+    while (pending_.load(std::memory_order_acquire) > 0) _mm_pause();
+    return true;
+  }
+
+ private:
+  void loop(int index) {
+    uint64_t seen = 0;  // the generation before the first task (read when the thread starts, it could miss one)
+    for (;;) {
+      auto since = std::chrono::steady_clock::now();
+      int spins = 0;
+      while (gen_.load(std::memory_order_acquire) == seen) {
+        _mm_pause();
+        if (++spins % 256 == 0 && std::chrono::steady_clock::now() - since > std::chrono::milliseconds(1)) {
+          std::unique_lock<std::mutex> lk(m_);
+          cv_.wait(lk, [&] { return gen_.load() != seen; });
+        }
+      }
+      seen = gen_.load(std::memory_order_acquire);
+      if (stop_) return;
+      if (index < active_) {
+        (*task_)(index);
+        pending_.fetch_sub(1, std::memory_order_release);
+      }
+    }
+  }
+
+  std::vector<std::thread> threads_;
+  std::mutex m_, busy_;
+  std::condition_variable cv_;
+  std::atomic<uint64_t> gen_{0};
+  std::atomic<int> pending_{0};
+  const std::function<void(int)>* task_ = nullptr;
+  int active_ = 0;
+  bool stop_ = false;
+};
+
+int thread_count() {
+  const char* env = std::getenv("DPMPB_THREADS");
+  int n = env ? std::atoi(env) : 2;
+  int hw = static_cast<int>(std::thread::hardware_concurrency());
+  if (hw > 0 && n > hw) n = hw;
+  return n < 1 ? 1 : n;
+}
+
+Pool& pool() {
+  static Pool p(thread_count() - 1);
+  return p;
+}
+
+// ---- the forward pass -----------------------------------------------------------------------------------------
+// Rows [b0, b1) of the candidates u (B, N, U) -> y (B, N, NY), records rec (B, N, R.size).
+void forward_rows(const Sizes& z, const Net& w, const float* start, const float* u, int64_t steps, int64_t b0,
+                  int64_t b1, float* y, float* rec) {
+  const Rec R = record(z);
+  const int64_t M = b1 - b0, ld = steps * R.size;  // consecutive candidates' records of one step are ld apart
+  const float *base0 = start, *base1 = start + z.e1, *h1_0 = base1 + z.e1, *c1_0 = h1_0 + z.l1,
+              *h2_0 = c1_0 + z.l1, *c2_0 = h2_0 + z.l2;
+
+  // a tanh layer: the product (bias included), then tanh on the rows written
+  auto dense = [&](float* q, int64_t K, int64_t N, int64_t in, const Mat& m, const float* b, int64_t out) {
+    gemm(M, K, N, q + in, ld, m.panels, b, q + out, ld);
+    for (int64_t r = 0; r < M; ++r) tanh_inplace(q + r * ld + out, N);
+  };
+  // an LSTM: the gates' pre-activations, then the cell (c_prev rows ld apart; it may be the c slot itself)
+  auto lstm = [&](float* q, int64_t K, int64_t l, int64_t in, const Mat& m, const float* b, int64_t gt, int64_t c,
+                  int64_t tc, int64_t h, const float* c_prev) {
+    gemm(M, K, 4 * l, q + in, ld, m.panels, b, q + gt, ld);
+    for (int64_t r = 0; r < M; ++r) {
+      float* qr = q + r * ld;
+      float *gi = qr + gt, *gf = gi + l, *gg = gi + 2 * l, *go = gi + 3 * l;
+      sigmoid_inplace(gi, 2 * l);  // i and f
+      tanh_inplace(gg, l);
+      sigmoid_inplace(go, l);
+      const float* cp = c_prev + r * ld;
+      float *cc = qr + c, *t = qr + tc, *hh = qr + h;
+      for (int64_t i = 0; i < l; ++i) cc[i] = gf[i] * cp[i] + gi[i] * gg[i];
+      std::memcpy(t, cc, l * sizeof(float));
+      tanh_inplace(t, l);
+      for (int64_t i = 0; i < l; ++i) hh[i] = go[i] * t[i];
+    }
+  };
+
+  for (int64_t j = 0; j < steps; ++j) {
+    float* q = rec + (b0 * steps + j) * R.size;
+    for (int64_t r = 0; r < M; ++r) {  // this step's inputs: u, the fed-back outputs, the LSTM state
+      float* qr = q + r * ld;
+      std::memcpy(qr + R.x0, u + ((b0 + r) * steps + j) * z.U, z.U * sizeof(float));
+      if (j == 0) {
+        std::memset(qr + R.x0 + z.U, 0, z.NY * sizeof(float));
+        std::memcpy(qr + R.h1p, h1_0, z.l1 * sizeof(float));
+        std::memcpy(qr + R.h2p, h2_0, z.l2 * sizeof(float));
+        std::memcpy(qr + R.c1, c1_0, z.l1 * sizeof(float));  // c_prev of step 0, overwritten below
+        std::memcpy(qr + R.c2, c2_0, z.l2 * sizeof(float));
+      } else {
+        const float* pr = qr - R.size;  // the same candidate's previous step
+        std::memcpy(qr + R.x0 + z.U, y + ((b0 + r) * steps + j - 1) * z.NY, z.NY * sizeof(float));
+        std::memcpy(qr + R.h1p, pr + R.h1, z.l1 * sizeof(float));
+        std::memcpy(qr + R.h2p, pr + R.h2, z.l2 * sizeof(float));
+      }
+    }
+    dense(q, z.U + z.NY, z.e1, R.x0, w.w0, j == 0 ? base0 : base1, R.a0);
+    dense(q, z.e1, z.e2, R.a0, w.w1, w.b1, R.a1);
+    dense(q, z.e2, z.e3, R.a1, w.w2, w.b2, R.a2);
+    // step 0's c_prev was copied into this step's c slot; the cell reads each unit before it writes it
+    lstm(q, z.e3 + z.l1, z.l1, R.a2, w.lw1, w.lb1, R.gt1, R.c1, R.tc1, R.h1, j == 0 ? q + R.c1 : q - R.size + R.c1);
+    lstm(q, z.l1 + z.l2, z.l2, R.h1, w.lw2, w.lb2, R.gt2, R.c2, R.tc2, R.h2, j == 0 ? q + R.c2 : q - R.size + R.c2);
+    dense(q, z.l2, z.d1, R.h2, w.dw0, w.db0, R.o0);
+    dense(q, z.d1, z.d2, R.o0, w.dw1, w.db1, R.o1);
+    dense(q, z.d2, z.d3, R.o1, w.dw2, w.db2, R.o2);
+    gemm(M, z.d3, z.NY, q + R.o2, ld, w.wo.panels, w.bo, y + (b0 * steps + j) * z.NY, steps * z.NY);
+  }
+}
+
+Sizes sizes_of(ffi::Span<const int64_t> s) {
+  return Sizes{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9]};
+}
+
+ffi::Error check(ffi::Span<const int64_t> s, int64_t weights) {
+  if (s.size() != 10) return ffi::Error::InvalidArgument("dpmpb_mpc: sizes must have 10 entries");
+  if (packed_size(sizes_of(s)) != weights) return ffi::Error::InvalidArgument("dpmpb_mpc: packed weights' size");
+  return ffi::Error::Success();
+}
+
+ffi::Error forward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> start, ffi::Buffer<ffi::F32> u,
+                        ffi::ResultBuffer<ffi::F32> y, ffi::ResultBuffer<ffi::F32> rec,
+                        ffi::Span<const int64_t> sizes) {
+  if (auto e = check(sizes, static_cast<int64_t>(weights.element_count())); e.failure()) return e;
+  const Sizes z = sizes_of(sizes);
+  const Net w = unpack(weights.typed_data(), z);
+  auto dims = u.dimensions();
+  if (dims.size() != 3 || dims[2] != z.U) return ffi::Error::InvalidArgument("dpmpb_mpc_forward: u is not (B, N, U)");
+  const int64_t B = dims[0], steps = dims[1];
+  const float* st = start.typed_data();
+  const float* uu = u.typed_data();
+  float* yy = y->typed_data();
+  float* rr = rec->typed_data();
+  // The threads split the candidates, each running its rows through every step: they meet once per call. (Splitting
+  // each layer's columns instead, for fewer candidates, was measured slower: every layer's input then crosses cores.)
+  Pool& p = pool();
+  const int n = static_cast<int>(std::min<int64_t>(B, p.size()));
+  auto part = [&](int i) {
+    const int64_t b0 = B * i / n, b1 = B * (i + 1) / n;
+    forward_rows(z, w, st, uu, steps, b0, b1, yy, rr);
+  };
+  if (n <= 1 || !p.run(n, part)) forward_rows(z, w, st, uu, steps, 0, B, yy, rr);
+  return ffi::Error::Success();
+}
+
+// ---- the backward pass ----------------------------------------------------------------------------------------
+// d gates (pre-activation) and d c_prev of an LSTM cell from its stored activated gates and tanh(c).
+void cell_backward(int64_t l, const float* gt, const float* c_prev, const float* tc, const float* dh, float* dc,
+                   float* dg) {
+  const float *i = gt, *f = gt + l, *gg = gt + 2 * l, *o = gt + 3 * l;
+  for (int64_t k = 0; k < l; ++k) {
+    float d = dc[k] + dh[k] * o[k] * (1.0f - tc[k] * tc[k]);
+    dg[k] = d * gg[k] * i[k] * (1.0f - i[k]);
+    dg[l + k] = d * c_prev[k] * f[k] * (1.0f - f[k]);
+    dg[2 * l + k] = d * i[k] * (1.0f - gg[k] * gg[k]);
+    dg[3 * l + k] = dh[k] * tc[k] * o[k] * (1.0f - o[k]);
+    dc[k] = d * f[k];
+  }
+}
+
+// One candidate's d(loss)/d(u_seq) `out` (N, U) from its records, given d(loss)/d(outputs) `dy` (N, NY). (Splitting
+// the products' rows between two threads was measured no faster: each product's input then crosses cores.)
+void backward_seq(const Sizes& z, const Net& w, const float* records, int64_t steps, const float* c1_0,
+                  const float* c2_0, const float* dy, float* out) {
+  const Rec R = record(z);
+  auto buf = [](int64_t n) { return std::vector<float>(static_cast<size_t>(n), 0.0f); };
+  // carried from step j + 1: cell states, recurrent h's, fed-back outputs
+  std::vector<float> dc1 = buf(z.l1), dc2 = buf(z.l2), dh1 = buf(z.l1), dh2 = buf(z.l2), dfb = buf(z.NY);
+  std::vector<float> gy = buf(z.NY), g3 = buf(z.d3), g2 = buf(z.d2), g1 = buf(z.d1), gh2 = buf(z.l2),
+                     dg2 = buf(4 * z.l2), t2 = buf(z.l1 + z.l2), gh1 = buf(z.l1), dg1 = buf(4 * z.l1),
+                     t1 = buf(z.e3 + z.l1), ga2 = buf(z.e3), ga1 = buf(z.e2), ga0 = buf(z.e1), t0 = buf(z.U + z.NY);
+  // y = g @ W.T (+ add) (* (1 - act^2))
+  auto back = [](const Mat& m, const float* g, float* yv, const float* add, const float* act) {
+    gemv_t(m.K, m.N, m.rows, g, yv);
+    for (int64_t k = 0; k < m.K; ++k) {
+      if (add) yv[k] += add[k];
+      if (act) yv[k] *= 1.0f - act[k] * act[k];
+    }
+  };
+  for (int64_t j = steps - 1; j >= 0; --j) {
+    const float* q = records + j * R.size;
+    const float* c1p = j == 0 ? c1_0 : q - R.size + R.c1;
+    const float* c2p = j == 0 ? c2_0 : q - R.size + R.c2;
+    for (int64_t i = 0; i < z.NY; ++i) gy[i] = dy[j * z.NY + i] + dfb[i];
+    back(w.wo, gy.data(), g3.data(), nullptr, q + R.o2);
+    back(w.dw2, g3.data(), g2.data(), nullptr, q + R.o1);
+    back(w.dw1, g2.data(), g1.data(), nullptr, q + R.o0);
+    back(w.dw0, g1.data(), gh2.data(), dh2.data(), nullptr);
+    cell_backward(z.l2, q + R.gt2, c2p, q + R.tc2, gh2.data(), dc2.data(), dg2.data());
+    back(w.lw2, dg2.data(), t2.data(), nullptr, nullptr);  // [d h1 | d h2_prev]
+    for (int64_t i = 0; i < z.l1; ++i) gh1[i] = t2[i] + dh1[i];
+    std::memcpy(dh2.data(), t2.data() + z.l1, z.l2 * sizeof(float));
+    cell_backward(z.l1, q + R.gt1, c1p, q + R.tc1, gh1.data(), dc1.data(), dg1.data());
+    back(w.lw1, dg1.data(), t1.data(), nullptr, nullptr);  // [d a2 | d h1_prev]
+    std::memcpy(dh1.data(), t1.data() + z.e3, z.l1 * sizeof(float));
+    for (int64_t i = 0; i < z.e3; ++i) ga2[i] = t1[i] * (1.0f - q[R.a2 + i] * q[R.a2 + i]);
+    back(w.w2, ga2.data(), ga1.data(), nullptr, q + R.a1);
+    back(w.w1, ga1.data(), ga0.data(), nullptr, q + R.a0);
+    back(w.w0, ga0.data(), t0.data(), nullptr, nullptr);  // [d u | d y_prev]
+    std::memcpy(out + j * z.U, t0.data(), z.U * sizeof(float));
+    std::memcpy(dfb.data(), t0.data() + z.U, z.NY * sizeof(float));
+  }
+}
+
+ffi::Error backward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> start, ffi::Buffer<ffi::F32> rec,
+                         ffi::Buffer<ffi::S32> which, ffi::Buffer<ffi::F32> dy, ffi::ResultBuffer<ffi::F32> du,
+                         ffi::Span<const int64_t> sizes) {
+  if (auto e = check(sizes, static_cast<int64_t>(weights.element_count())); e.failure()) return e;
+  const Sizes z = sizes_of(sizes);
+  const Net w = unpack(weights.typed_data(), z);
+  const Rec R = record(z);
+  auto dims = rec.dimensions();
+  if (dims.size() != 3 || dims[2] != R.size)
+    return ffi::Error::InvalidArgument("dpmpb_mpc_backward: records are not (B, N, R)");
+  const int64_t B = dims[0], steps = dims[1];
+  const int64_t k = which.typed_data()[0];
+  if (k < 0 || k >= B) return ffi::Error::InvalidArgument("dpmpb_mpc_backward: candidate index out of range");
+  const float* records = rec.typed_data() + k * steps * R.size;
+  const float *c1_0 = start.typed_data() + 2 * z.e1 + z.l1, *c2_0 = c1_0 + z.l1 + z.l2;
+  backward_seq(z, w, records, steps, c1_0, c2_0, dy.typed_data(), du->typed_data());
+  return ffi::Error::Success();
+}
+
+}  // namespace
+
+extern "C" int64_t dpmpb_mpc_record_size(const int64_t* s) {
+  return record(Sizes{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9]}).size;
+}
+
+extern "C" int dpmpb_mpc_threads() { return pool().size(); }
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(dpmpb_mpc_forward, forward_impl,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Ret<ffi::Buffer<ffi::F32>>()
+                                  .Ret<ffi::Buffer<ffi::F32>>()
+                                  .Attr<ffi::Span<const int64_t>>("sizes"));
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(dpmpb_mpc_backward, backward_impl,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Arg<ffi::Buffer<ffi::S32>>()
+                                  .Arg<ffi::Buffer<ffi::F32>>()
+                                  .Ret<ffi::Buffer<ffi::F32>>()
+                                  .Attr<ffi::Span<const int64_t>>("sizes"));

@@ -1,0 +1,178 @@
+"""The controller's hot loops as native CPU code (`csrc/mpc.cc`), built on first use and called from compiled JAX.
+
+The STM controller's batched forward pass over the candidates and its single-sequence backward pass are XLA FFI
+custom calls: the same arithmetic as `control._forward` / `control._backward`, written for a handful of rows on a CPU
+(register-blocked AVX2 products, bias and activation applied on the rows just written, the candidates split between
+two threads). They run inside the compiled optimisation like any other operation, so it stays one call.
+
+The source is compiled once per machine with the system's C++ compiler (`g++` or `$CXX`) into the user's cache
+(`$XDG_CACHE_HOME/dpmpb/native`, by a temporary file and a rename) and loaded from there afterwards. Where that is not
+possible (no compiler, not Linux/x86-64, a GPU backend) `available()` says so once in the log and the controller uses
+its JAX path, which computes the same thing. Environment:
+
+- `DPMPB_NATIVE=0`: never use the native code (the JAX path);
+- `DPMPB_THREADS=N`: threads for the candidate batch (default 2, at most the CPU count).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import logging
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+SOURCE = Path(__file__).with_name("csrc") / "mpc.cc"
+FLAGS = ["-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-pthread"]
+N_SIZES = 10
+"""Sizes passed to the kernels: U, N_y, e1, e2, e3, l1, l2, d1, d2, d3."""
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(root) / "dpmpb" / "native"
+
+
+def _compiler() -> str | None:
+    return os.environ.get("CXX") or shutil.which("g++") or shutil.which("c++")
+
+
+def _cpu() -> bytes:
+    """What `-march=native` compiles for: the CPU's model and flags."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor().encode()
+    return "\n".join(sorted({ln for ln in lines if ln.startswith(("model name", "flags"))})).encode()
+
+
+def _build() -> Path:
+    """The compiled library for this source, compiler and jaxlib, building it if the cache lacks it."""
+    cxx = _compiler()
+    if cxx is None:
+        raise RuntimeError("no C++ compiler (g++, or set CXX)")
+    include = jax.ffi.include_dir()
+    key = hashlib.sha256()
+    for part in (SOURCE.read_bytes(), cxx.encode(), " ".join(FLAGS).encode(), jax.__version__.encode(), _cpu()):
+        key.update(part)
+    target = _cache_dir() / f"mpc-{key.hexdigest()[:16]}.so"
+    if target.exists():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, suffix=".so.tmp")
+    os.close(fd)
+    try:
+        cmd = [cxx, *FLAGS, "-isystem", include, str(SOURCE), "-o", tmp]
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        if done.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr[-2000:]}")
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return target
+
+
+_registered: set[str] = set()
+
+
+@functools.cache
+def _library() -> ctypes.CDLL | None:
+    if os.environ.get("DPMPB_NATIVE", "1") == "0":
+        log.info("native controller kernels off (DPMPB_NATIVE=0): using the JAX path")
+        return None
+    if sys.platform != "linux" or platform.machine() not in ("x86_64", "AMD64"):
+        log.info("native controller kernels need Linux on x86-64: using the JAX path")
+        return None
+    try:
+        lib = ctypes.CDLL(str(_build()))
+        for name in ("dpmpb_mpc_forward", "dpmpb_mpc_backward"):
+            if name not in _registered:  # XLA keeps a target for the process; the first library loaded serves it
+                jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, name)), platform="cpu")
+                _registered.add(name)
+    except Exception as exc:  # any failure leaves the JAX path, which computes the same thing
+        log.warning("native controller kernels unavailable (%s): using the JAX path", exc)
+        return None
+    lib.dpmpb_mpc_record_size.restype = ctypes.c_int64
+    lib.dpmpb_mpc_record_size.argtypes = [ctypes.POINTER(ctypes.c_int64)]
+    return lib
+
+
+def available() -> bool:
+    """Whether the native kernels can run here (CPU backend, built and loaded)."""
+    return jax.default_backend() == "cpu" and _library() is not None
+
+
+def threads() -> int:
+    """Threads the native forward pass splits the candidates between."""
+    lib = _library()
+    return int(lib.dpmpb_mpc_threads()) if lib is not None else 1
+
+
+def sizes(u_dim: int, n_y: int, units: tuple[int, ...]) -> np.ndarray:
+    """The kernels' size attribute."""
+    return np.asarray([u_dim, n_y, *units], np.int64)
+
+
+def record_size(size: np.ndarray) -> int:
+    """Floats stored per candidate and step for the backward pass."""
+    lib = _library()
+    assert lib is not None
+    return int(lib.dpmpb_mpc_record_size(np.ascontiguousarray(size).ctypes.data_as(ctypes.POINTER(ctypes.c_int64))))
+
+
+PANEL = 16
+"""Columns per panel of the forward pass's weight layout (`kPanel` in mpc.cc)."""
+
+
+def _panels(w: jax.Array) -> jax.Array:
+    """(K, N) -> panels of 16 columns, each (K, 16) contiguous, zero columns past N."""
+    k, n = w.shape
+    n_pad = -(-n // PANEL) * PANEL
+    w = jnp.pad(w, ((0, 0), (0, n_pad - n)))
+    return w.reshape(k, n_pad // PANEL, PANEL).transpose(1, 0, 2)
+
+
+def pack(fp: dict[str, jax.Array]) -> jax.Array:
+    """The controller's split weights (`control.prepare`) as the one vector the kernels read (`unpack` in mpc.cc).
+
+    Every matrix row-major (the backward pass), then the biases, then every matrix as panels (the forward pass).
+    """
+    matrices = [
+        jnp.concatenate([fp["w0u"], fp["wfb"]]), fp["w1"], fp["w2"],
+        jnp.concatenate([fp["l1x"], fp["l1h"]]), jnp.concatenate([fp["l2x"], fp["l2h"]]),
+        fp["d0"], fp["d1"], fp["d2"], fp["wo"],
+    ]  # fmt: skip
+    biases = [fp[k] for k in ("b1", "b2", "bl1", "bl2", "bd0", "bd1", "bd2", "bo")]
+    parts = matrices + biases + [_panels(w) for w in matrices]
+    return jnp.concatenate([jnp.ravel(a) for a in parts]).astype(jnp.float32)
+
+
+def forward(weights: jax.Array, start: jax.Array, u: jax.Array, size: np.ndarray) -> tuple[jax.Array, jax.Array]:
+    """(outputs `(B, N, N_y)`, records `(B, N, R)`) of the candidates `u` `(B, N, U)`."""
+    b, n, _ = u.shape
+    out = (jax.ShapeDtypeStruct((b, n, int(size[1])), jnp.float32),
+           jax.ShapeDtypeStruct((b, n, record_size(size)), jnp.float32))  # fmt: skip
+    return jax.ffi.ffi_call("dpmpb_mpc_forward", out)(weights, start, u, sizes=size)
+
+
+def backward(
+    weights: jax.Array, start: jax.Array, records: jax.Array, k: jax.Array, dy: jax.Array, size: np.ndarray
+) -> jax.Array:
+    """d(loss)/d(u_seq) `(N, U)` of candidate `k` from its records, given d(loss)/d(outputs) `dy` `(N, N_y)`."""
+    out = jax.ShapeDtypeStruct((records.shape[1], int(size[0])), jnp.float32)
+    return jax.ffi.ffi_call("dpmpb_mpc_backward", out)(
+        weights, start, records, jnp.asarray(k, jnp.int32), dy, sizes=size
+    )

@@ -1,0 +1,106 @@
+"""The native controller kernels: they compute what the JAX passes compute, build once, and are optional."""
+
+import logging
+import platform
+import shutil
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dpmpb import control, native, network, synthetic
+from dpmpb.control import Controller
+from dpmpb.model import make_layout
+
+SUPPORTED = sys.platform == "linux" and platform.machine() == "x86_64" and shutil.which("g++") is not None
+needs_native = pytest.mark.skipif(not SUPPORTED, reason="the native kernels build on Linux x86-64 with g++")
+
+LAYOUTS = {
+    # odd sizes: every product ends in a partial panel; mean-variance doubles the outputs
+    "odd": ({"units": [8, 7, 6, 5, 4, 6, 7, 8], "mean_variance": True}, ["q", "dq"]),
+    # panel-sized units, an output that is not (a dropped state)
+    "panels": ({"units": [32, 16, 48, 32, 16, 16, 32, 40]}, ["q"]),
+}
+
+
+@needs_native
+def test_the_kernels_build_and_load_here():
+    assert native.available()
+    assert native.threads() >= 1
+
+
+@needs_native
+@pytest.mark.parametrize("layout_name", list(LAYOUTS))
+@pytest.mark.parametrize("batch", [1, 2, 7, 13])
+def test_the_kernels_compute_what_the_jax_passes_compute(layout_name, batch):
+    model_cfg, outputs = LAYOUTS[layout_name]
+    layout = make_layout(synthetic.config(model=model_cfg), outputs)
+    params = network.init_params(jax.random.PRNGKey(3), layout)
+    fp = control.prepare(params, layout, native=True)
+    keys = jax.random.split(jax.random.PRNGKey(4), 8)
+    l1, l2 = layout.units[3], layout.units[4]
+    state = tuple(0.5 * jax.random.normal(k, (n,)) for k, n in zip(keys[:4], (l1, l1, l2, l2), strict=True))
+    st = control._start(fp, layout, state, jax.random.normal(keys[4], (layout.s_dim,)), jnp.array([0.3, -0.2]))
+    steps, n_y = 5, fp["wo"].shape[1]
+    u = jax.random.uniform(keys[5], (batch, steps, layout.u_dim), minval=-1.0, maxval=1.0)
+    dy = jax.random.normal(keys[6], (steps, n_y))
+    size = native.sizes(layout.u_dim, n_y, layout.units)
+    start = jnp.concatenate([st.base0, st.base1, *state])
+
+    y_ref, res = jax.jit(control._forward)(fp, st, u)
+    y, records = jax.jit(lambda w, s, u: native.forward(w, s, u, size))(fp["packed"], start, u)
+    np.testing.assert_allclose(y, y_ref, atol=2e-6, rtol=2e-5)
+    assert np.abs(y_ref).max() > 0.1  # a real signal, not zeros on both sides
+    for k in sorted({0, batch - 1}):
+        du_ref = jax.jit(control._backward, static_argnums=1)(fp, layout, res, k, dy)
+        du = jax.jit(lambda w, s, r, k, dy: native.backward(w, s, r, k, dy, size))(fp["packed"], start, records, k, dy)
+        np.testing.assert_allclose(du, du_ref, atol=2e-6, rtol=2e-5)
+
+
+@needs_native
+def test_the_build_is_cached_and_leaves_no_partial_file(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    first = native._build()
+    assert first.parent == tmp_path / "dpmpb" / "native"
+    assert [p.name for p in first.parent.iterdir()] == [first.name]  # the temporary file was renamed, none left
+    mtime = first.stat().st_mtime_ns
+    assert native._build() == first and first.stat().st_mtime_ns == mtime  # not built again
+
+
+@pytest.fixture
+def reload_native():
+    """Forget the loaded library before and after (the next caller loads it again from the cache)."""
+    native._library.cache_clear()
+    yield
+    native._library.cache_clear()
+
+
+def _held_controller(syn_model):
+    ctrl = Controller(syn_model, control_config=syn_model.config.control.model_copy(update={"gamma_max": 1.0}))
+    out = ctrl.step(None, np.zeros(syn_model.layout.s_dim, np.float32))
+    return ctrl, out
+
+
+@needs_native
+def test_without_a_compiler_the_controller_says_so_and_computes_the_same(
+    syn_model, tmp_path, monkeypatch, caplog, reload_native
+):
+    fast, fast_out = _held_controller(syn_model)
+    assert fast._call.args[0].native
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))  # an empty cache: it must build, and cannot
+    monkeypatch.setenv("CXX", str(tmp_path / "no-such-compiler"))
+    native._library.cache_clear()
+    with caplog.at_level(logging.WARNING, logger="dpmpb.native"):
+        slow, slow_out = _held_controller(syn_model)
+    assert not slow._call.args[0].native
+    assert "native controller kernels unavailable" in caplog.text and "using the JAX path" in caplog.text
+    np.testing.assert_allclose(slow_out.u_seq, fast_out.u_seq, atol=1e-5)
+    np.testing.assert_allclose(slow_out.losses, fast_out.losses, rtol=1e-5)
+
+
+def test_dpmpb_native_0_turns_them_off(monkeypatch, reload_native):
+    monkeypatch.setenv("DPMPB_NATIVE", "0")
+    assert not native.available()
+    assert native.threads() == 1
