@@ -75,6 +75,7 @@ def _build() -> Path:
     os.close(fd)
     try:
         cmd = [cxx, *FLAGS, "-isystem", include, str(SOURCE), "-o", tmp]
+        log.info("building the controller's native kernels (once per machine, about 15 s): %s", " ".join(cmd))
         done = subprocess.run(cmd, capture_output=True, text=True)
         if done.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr[-2000:]}")

@@ -22,6 +22,7 @@
 #include <cstring>
 #include <functional>
 #include <mutex>
+#include <pthread.h>
 #include <thread>
 #include <vector>
 
@@ -327,25 +328,21 @@ void gemv_t(int64_t K, int64_t N, const float* W, const float* g, float* y) {
 
 // ---- threads ------------------------------------------------------------------------------------------------------
 // A few persistent workers that spin a while after each task (a control step's next call comes within
-// microseconds) and then sleep. One caller at a time; a concurrent caller runs its work alone.
+// microseconds) and then sleep. One caller at a time; a concurrent caller runs its work alone, and so does a forked
+// child (it has no workers). The workers live as long as the process.
+std::atomic<bool> forked{false};
+
 class Pool {
  public:
   explicit Pool(int workers) {
+    pthread_atfork(nullptr, nullptr, [] { forked.store(true); });
     for (int i = 0; i < workers; ++i) threads_.emplace_back([this, i] { loop(i + 1); });
-  }
-  ~Pool() {
-    {
-      std::lock_guard<std::mutex> lk(m_);
-      stop_ = true;
-      gen_.fetch_add(1);
-    }
-    cv_.notify_all();
-    for (auto& t : threads_) t.join();
   }
   int size() const { return static_cast<int>(threads_.size()) + 1; }
 
   // task(i) for i < n (n <= size()), i = 0 on the calling thread; false (nothing run) if another caller has it.
   bool run(int n, const std::function<void(int)>& task) {
+    if (forked.load()) return false;
     std::unique_lock<std::mutex> busy(busy_, std::try_to_lock);
     if (!busy.owns_lock()) return false;
     task_ = &task;
@@ -375,7 +372,6 @@ class Pool {
         }
       }
       seen = gen_.load(std::memory_order_acquire);
-      if (stop_) return;
       if (index < active_) {
         (*task_)(index);
         pending_.fetch_sub(1, std::memory_order_release);
@@ -390,7 +386,6 @@ class Pool {
   std::atomic<int> pending_{0};
   const std::function<void(int)>* task_ = nullptr;
   int active_ = 0;
-  bool stop_ = false;
 };
 
 int thread_count() {
@@ -401,9 +396,9 @@ int thread_count() {
   return n < 1 ? 1 : n;
 }
 
-Pool& pool() {
-  static Pool p(thread_count() - 1);
-  return p;
+Pool& pool() {  // never destroyed: its threads end with the process
+  static Pool* p = new Pool(thread_count() - 1);
+  return *p;
 }
 
 // ---- the forward pass -----------------------------------------------------------------------------------------
