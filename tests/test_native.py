@@ -104,3 +104,25 @@ def test_dpmpb_native_0_turns_them_off(monkeypatch, reload_native):
     monkeypatch.setenv("DPMPB_NATIVE", "0")
     assert not native.available()
     assert native.threads() == 1
+
+
+@needs_native
+def test_a_vmapped_plan_equals_its_items(syn_model):
+    # stm_plan is usable inside other compiled code, vmap included: the kernels then run once per item.
+    ctrl = Controller(syn_model, control_config=syn_model.config.control.model_copy(update={"gamma_max": 1.0}))
+    spec, objective = ctrl._call.args[0], ctrl.objective
+    assert spec.native
+    layout = syn_model.layout
+    state = network.zero_state(layout)
+    s_t = jnp.stack([jnp.zeros(layout.s_dim), jnp.full(layout.s_dim, 0.5)])
+    u0, u_prev, refs = jnp.zeros((spec.horizon, layout.u_dim)), jnp.zeros(layout.u_dim), ctrl.refs()
+
+    def plan(s):
+        return control.stm_plan(ctrl._fp, spec, objective, state, s, jnp.asarray(syn_model.p), u0, u_prev, refs, 0)
+
+    both = jax.jit(jax.vmap(plan))(s_t)
+    for i in range(2):
+        one = jax.jit(plan)(s_t[i])
+        np.testing.assert_allclose(both.u_seq[i], one.u_seq, atol=1e-6)
+        np.testing.assert_allclose(both.losses[i], one.losses, rtol=1e-6)
+    assert not np.allclose(both.u_seq[0], both.u_seq[1])  # two different problems

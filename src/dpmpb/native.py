@@ -3,7 +3,8 @@
 The STM controller's batched forward pass over the candidates and its single-sequence backward pass are XLA FFI
 custom calls: the same arithmetic as `control._forward` / `control._backward`, written for a handful of rows on a CPU
 (register-blocked AVX2 products, bias and activation applied on the rows just written, the candidates split between
-two threads). They run inside the compiled optimisation like any other operation, so it stays one call.
+two threads). They run inside the compiled optimisation like any other operation, so it stays one call; under
+`jax.vmap` they run once per item.
 
 The source is compiled once per machine with the system's C++ compiler (`g++` or `$CXX`) into the user's cache
 (`$XDG_CACHE_HOME/dpmpb/native`, by a temporary file and a rename) and loaded from there afterwards. Where that is not
@@ -166,7 +167,7 @@ def forward(weights: jax.Array, start: jax.Array, u: jax.Array, size: np.ndarray
     b, n, _ = u.shape
     out = (jax.ShapeDtypeStruct((b, n, int(size[1])), jnp.float32),
            jax.ShapeDtypeStruct((b, n, record_size(size)), jnp.float32))  # fmt: skip
-    return jax.ffi.ffi_call("dpmpb_mpc_forward", out)(weights, start, u, sizes=size)
+    return jax.ffi.ffi_call("dpmpb_mpc_forward", out, vmap_method="sequential")(weights, start, u, sizes=size)
 
 
 def backward(
@@ -174,6 +175,6 @@ def backward(
 ) -> jax.Array:
     """d(loss)/d(u_seq) `(N, U)` of candidate `k` from its records, given d(loss)/d(outputs) `dy` `(N, N_y)`."""
     out = jax.ShapeDtypeStruct((records.shape[1], int(size[0])), jnp.float32)
-    return jax.ffi.ffi_call("dpmpb_mpc_backward", out)(
+    return jax.ffi.ffi_call("dpmpb_mpc_backward", out, vmap_method="sequential")(
         weights, start, records, jnp.asarray(k, jnp.int32), dy, sizes=size
     )
