@@ -2,19 +2,24 @@
 # Set up .venv, then run the linters and the whole test suite (what CI runs).
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
+# apt_install WHAT PACKAGES...: install Debian packages the tests need (as root, or with sudo); warn if it fails.
+apt_install() {
+  local what=$1
+  shift
+  local sudo
+  sudo=$([ "$(id -u)" = 0 ] && echo "" || echo "sudo")
+  echo "installing $* for $what"
+  $sudo apt-get update -qq && $sudo apt-get install -y -qq "$@" \
+    || echo "warning: could not install $*; $what will not be tested" >&2
+}
 # Headless offscreen rendering of the simulated robots needs EGL (Debian libegl1 libegl-mesa0).
 if ! ldconfig -p 2>/dev/null | grep -q 'libEGL\.so\.1'; then
-  SUDO=$([ "$(id -u)" = 0 ] && echo "" || echo "sudo")
-  echo "installing libegl1 libegl-mesa0 for headless rendering"
-  $SUDO apt-get update -qq && $SUDO apt-get install -y -qq libegl1 libegl-mesa0 \
-    || echo "warning: could not install EGL; the rendering tests will be skipped" >&2
+  apt_install "headless rendering" libegl1 libegl-mesa0
 fi
-# The controller's native kernels (dpmpb/csrc) are built on first use with g++; the tests check them.
+# The controller's native kernels (dpmpb/csrc) are built on first use with g++; without it the controller uses its
+# JAX path and the kernels' tests are skipped.
 if ! command -v g++ >/dev/null; then
-  SUDO=$([ "$(id -u)" = 0 ] && echo "" || echo "sudo")
-  echo "installing g++ for the controller's native kernels"
-  $SUDO apt-get update -qq && $SUDO apt-get install -y -qq g++ \
-    || echo "warning: could not install g++; the controller will use its JAX path and the native tests will be skipped" >&2
+  apt_install "the controller's native kernels" g++
 fi
 ruff check .
 ruff format --check .

@@ -290,7 +290,7 @@ void gemm(int64_t M, int64_t K, int64_t N, const float* X, int64_t ldx, const fl
   }
 }
 
-// y[k] = sum_n g[n] W[k, n] (+ add[k]), k < K: the product with W transposed, W used in place.
+// y[k] = sum_n g[n] W[k, n], k < K: the product with W transposed, W used in place.
 void gemv_t(int64_t K, int64_t N, const float* W, const float* g, float* y) {
   int64_t k = 0;
 #ifdef __AVX2__
@@ -465,13 +465,14 @@ void forward_rows(const Sizes& z, const Net& w, const float* start, const float*
   }
 }
 
-Sizes sizes_of(ffi::Span<const int64_t> s) {
+// The 10 sizes native.py passes: U, N_y, e1, e2, e3, l1, l2, d1, d2, d3.
+Sizes sizes_of(const int64_t* s) {
   return Sizes{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9]};
 }
 
 ffi::Error check(ffi::Span<const int64_t> s, int64_t weights) {
   if (s.size() != 10) return ffi::Error::InvalidArgument("dpmpb_mpc: sizes must have 10 entries");
-  if (packed_size(sizes_of(s)) != weights) return ffi::Error::InvalidArgument("dpmpb_mpc: packed weights' size");
+  if (packed_size(sizes_of(&s[0])) != weights) return ffi::Error::InvalidArgument("dpmpb_mpc: packed weights' size");
   return ffi::Error::Success();
 }
 
@@ -479,7 +480,7 @@ ffi::Error forward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> sta
                         ffi::ResultBuffer<ffi::F32> y, ffi::ResultBuffer<ffi::F32> rec,
                         ffi::Span<const int64_t> sizes) {
   if (auto e = check(sizes, static_cast<int64_t>(weights.element_count())); e.failure()) return e;
-  const Sizes z = sizes_of(sizes);
+  const Sizes z = sizes_of(&sizes[0]);
   const Net w = unpack(weights.typed_data(), z);
   auto dims = u.dimensions();
   if (dims.size() != 3 || dims[2] != z.U) return ffi::Error::InvalidArgument("dpmpb_mpc_forward: u is not (B, N, U)");
@@ -563,7 +564,7 @@ ffi::Error backward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> st
                          ffi::Buffer<ffi::S32> which, ffi::Buffer<ffi::F32> dy, ffi::ResultBuffer<ffi::F32> du,
                          ffi::Span<const int64_t> sizes) {
   if (auto e = check(sizes, static_cast<int64_t>(weights.element_count())); e.failure()) return e;
-  const Sizes z = sizes_of(sizes);
+  const Sizes z = sizes_of(&sizes[0]);
   const Net w = unpack(weights.typed_data(), z);
   const Rec R = record(z);
   auto dims = rec.dimensions();
@@ -581,7 +582,7 @@ ffi::Error backward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> st
 }  // namespace
 
 extern "C" int64_t dpmpb_mpc_record_size(const int64_t* s) {
-  return record(Sizes{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9]}).size;
+  return record(sizes_of(s)).size;
 }
 
 extern "C" int dpmpb_mpc_threads() { return pool().size(); }
