@@ -816,8 +816,9 @@ def _compile_cache() -> None:
 
     if os.environ.get("DPMPB_NO_COMPILE_CACHE") == "1":
         return
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(base / "dpmpb" / "jax"))
+    from dpmpb.fileio import cache_dir
+
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(cache_dir("jax")))
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 
 

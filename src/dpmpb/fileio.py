@@ -1,6 +1,7 @@
 """Crash-safe writes: a temporary file in the same folder, flushed to disk, then renamed over the target.
 
-A crash or Ctrl-C in the middle leaves either the old file or the new one, never half of either.
+A crash or Ctrl-C in the middle leaves either the old file or the new one, never half of either. Also where dpmpb
+keeps its caches (`cache_dir`).
 """
 
 from __future__ import annotations
@@ -32,6 +33,11 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def cache_dir(name: str) -> Path:
+    """The cache folder `name` (not created): `$XDG_CACHE_HOME/dpmpb/name`, by default `~/.cache/dpmpb/name`."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "dpmpb" / name
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> None:

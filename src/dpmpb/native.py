@@ -26,24 +26,18 @@ import platform
 import shutil
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dpmpb.fileio import atomic_path, cache_dir
+
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("csrc") / "mpc.cc"
 FLAGS = ["-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-pthread"]
-N_SIZES = 10
-"""Sizes passed to the kernels: U, N_y, e1, e2, e3, l1, l2, d1, d2, d3."""
-
-
-def _cache_dir() -> Path:
-    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(root) / "dpmpb" / "native"
 
 
 def _compiler() -> str | None:
@@ -68,22 +62,15 @@ def _build() -> Path:
     key = hashlib.sha256()
     for part in (SOURCE.read_bytes(), cxx.encode(), " ".join(FLAGS).encode(), jax.__version__.encode(), _cpu()):
         key.update(part)
-    target = _cache_dir() / f"mpc-{key.hexdigest()[:16]}.so"
+    target = cache_dir("native") / f"mpc-{key.hexdigest()[:16]}.so"
     if target.exists():
         return target
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, suffix=".so.tmp")
-    os.close(fd)
-    try:
-        cmd = [cxx, *FLAGS, "-isystem", include, str(SOURCE), "-o", tmp]
+    with atomic_path(target) as tmp:
+        cmd = [cxx, *FLAGS, "-isystem", include, str(SOURCE), "-o", str(tmp)]
         log.info("building the controller's native kernels (once per machine, about 15 s): %s", " ".join(cmd))
         done = subprocess.run(cmd, capture_output=True, text=True)
         if done.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr[-2000:]}")
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return target
 
 
