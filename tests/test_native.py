@@ -77,8 +77,12 @@ def reload_native():
     native._library.cache_clear()
 
 
+def _controller(syn_model):
+    return Controller(syn_model, control_config=syn_model.config.control.model_copy(update={"gamma_max": 1.0}))
+
+
 def _held_controller(syn_model):
-    ctrl = Controller(syn_model, control_config=syn_model.config.control.model_copy(update={"gamma_max": 1.0}))
+    ctrl = _controller(syn_model)
     out = ctrl.step(None, np.zeros(syn_model.layout.s_dim, np.float32))
     return ctrl, out
 
@@ -109,7 +113,7 @@ def test_dpmpb_native_0_turns_them_off(monkeypatch, reload_native):
 @needs_native
 def test_a_vmapped_plan_equals_its_items(syn_model):
     # stm_plan is usable inside other compiled code, vmap included: the kernels then run once per item.
-    ctrl = Controller(syn_model, control_config=syn_model.config.control.model_copy(update={"gamma_max": 1.0}))
+    ctrl = _controller(syn_model)
     spec, objective = ctrl._call.args[0], ctrl.objective
     assert spec.native
     layout = syn_model.layout
