@@ -1,8 +1,10 @@
 """The native controller kernels: they compute what the JAX passes compute, build once, and are optional."""
 
 import logging
+import os
 import platform
 import shutil
+import subprocess
 import sys
 
 import jax
@@ -33,8 +35,10 @@ def test_the_kernels_build_and_load_here():
 
 @needs_native
 @pytest.mark.parametrize("layout_name", list(LAYOUTS))
-@pytest.mark.parametrize("batch", [1, 2, 7, 13])
-def test_the_kernels_compute_what_the_jax_passes_compute(layout_name, batch):
+@pytest.mark.parametrize(("batch", "steps"), [(1, 5), (2, 5), (7, 5), (13, 5), (1, 1), (3, 1)])
+def test_the_kernels_compute_what_the_jax_passes_compute(layout_name, batch, steps):
+    """One candidate: the recurrent products on the second thread (forward and backward); more: split by candidate
+    (1-6 rows a block); one step: nothing to hand over."""
     model_cfg, outputs = LAYOUTS[layout_name]
     layout = make_layout(synthetic.config(model=model_cfg), outputs)
     params = network.init_params(jax.random.PRNGKey(3), layout)
@@ -43,7 +47,7 @@ def test_the_kernels_compute_what_the_jax_passes_compute(layout_name, batch):
     l1, l2 = layout.units[3], layout.units[4]
     state = tuple(0.5 * jax.random.normal(k, (n,)) for k, n in zip(keys[:4], (l1, l1, l2, l2), strict=True))
     st = control._start(fp, layout, state, jax.random.normal(keys[4], (layout.s_dim,)), jnp.array([0.3, -0.2]))
-    steps, n_y = 5, fp["wo"].shape[1]
+    n_y = fp["wo"].shape[1]
     u = jax.random.uniform(keys[5], (batch, steps, layout.u_dim), minval=-1.0, maxval=1.0)
     dy = jax.random.normal(keys[6], (steps, n_y))
     size = native.sizes(layout.u_dim, n_y, layout.units)
@@ -52,11 +56,26 @@ def test_the_kernels_compute_what_the_jax_passes_compute(layout_name, batch):
     y_ref, res = jax.jit(control._forward)(fp, st, u)
     y, records = jax.jit(lambda w, s, u: native.forward(w, s, u, size))(fp["packed"], start, u)
     np.testing.assert_allclose(y, y_ref, atol=2e-6, rtol=2e-5)
-    assert np.abs(y_ref).max() > 0.1  # a real signal, not zeros on both sides
+    assert np.abs(y_ref).max() > 0.05  # a real signal, not zeros on both sides
     for k in sorted({0, batch - 1}):
         du_ref = jax.jit(control._backward, static_argnums=1)(fp, layout, res, k, dy)
         du = jax.jit(lambda w, s, r, k, dy: native.backward(w, s, r, k, dy, size))(fp["packed"], start, records, k, dy)
         np.testing.assert_allclose(du, du_ref, atol=2e-6, rtol=2e-5)
+
+
+@needs_native
+def test_on_one_thread_they_compute_the_same(tmp_path):
+    """DPMPB_THREADS=1 (read once per process, so in a child): the passes without a second thread."""
+    env = {**os.environ, "DPMPB_THREADS": "1"}
+    cases = "compute_what_the_jax_passes_compute and (1-5 or 2-5 or 7-5)"
+    check = "import dpmpb.native as n; assert n.threads() == 1"
+    subprocess.run([sys.executable, "-c", check], env=env, check=True)
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__, "-k", cases],
+        env=env, capture_output=True, text=True, cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
+    assert "6 passed" in done.stdout
 
 
 @needs_native

@@ -1,10 +1,12 @@
 // The controller's two hot loops as XLA FFI custom calls for the CPU (dpmpb/native.py builds and registers them).
 //
 // dpmpb_mpc_forward: expand B candidate control sequences through the network (dpmpb/control.py `_forward`), keeping
-// what the backward pass needs; the candidates are split between threads (each runs its rows through every step, so
-// the threads meet once per call). dpmpb_mpc_backward: d(loss)/d(u_seq) of one candidate from its stored activations
+// what the backward pass needs. dpmpb_mpc_backward: d(loss)/d(u_seq) of one candidate from its stored activations
 // (dpmpb/control.py `_backward`). Same arithmetic as the JAX versions, arranged for a few rows on a CPU: register-
 // blocked AVX2 products with the bias and activation applied on the rows just written, weights used in place.
+// Two threads share the work: several candidates are split between them (each runs its rows through every step, so
+// they meet once per call); one sequence (the backward pass, a single candidate) gives the second thread the LSTMs'
+// recurrent products, which are off the critical path (see Relay).
 //
 // Weights: one float32 vector, packed by dpmpb/native.py `pack` in the order of `Net` below.
 // Start: [base0 (e1) | base1 (e1) | h1 (l1) | c1 (l1) | h2 (l2) | c2 (l2)]: the first layer's pre-activation without
@@ -252,13 +254,14 @@ inline __m256i lane_mask(int64_t valid) {  // lanes i < valid
 }
 #endif
 
-// Y[r, :N] = init + X[r, :K] @ W, r < M; `P` W's panels; init a row broadcast to every row (a bias), or zero.
-void gemm(int64_t M, int64_t K, int64_t N, const float* X, int64_t ldx, const float* P, const float* init, float* Y,
-          int64_t ldy) {
+// Y[r, :N] = init + X[r, :K] @ W, r < M; `P` W's panels, `KP` their rows (K < KP: rows P's first K of a larger
+// matrix, P offset to its first row); init a row broadcast to every row (a bias), or zero. ldx 0: one row for all.
+void gemm(int64_t M, int64_t K, int64_t N, const float* X, int64_t ldx, const float* P, int64_t KP, const float* init,
+          float* Y, int64_t ldy) {
   const int64_t blocks = (M + 5) / 6;  // blocks of rows as even as possible, at most 6 rows (12 accumulators)
   for (int64_t p = 0; p < panels(N); ++p) {
     const int64_t n = p * kPanel, valid = N - n < kPanel ? N - n : kPanel;
-    const float* panel = P + p * K * kPanel;
+    const float* panel = P + p * KP * kPanel;
     const float* in = init ? init + n : nullptr;
 #ifdef __AVX2__
     const __m256i m0 = lane_mask(valid), m1 = lane_mask(valid - 8);
@@ -401,10 +404,33 @@ Pool& pool() {  // never destroyed: its threads end with the process
   return *p;
 }
 
+// ---- two threads on one sequence ----------------------------------------------------------------------------------
+// The LSTMs' recurrent products (W_h h_prev in the forward pass, d gates W_h^T in the backward pass) are off the
+// critical path: their inputs are ready most of a step before their results are needed. For few candidates, a
+// second thread computes them while the first runs everything else, so that each streams only its part of the
+// weights. The threads hand over through two counters: the first posts its n-th input, the second its n-th result.
+struct Relay {
+  alignas(64) std::atomic<int64_t> posted{0};
+  alignas(64) std::atomic<int64_t> done{0};
+  static void await(const std::atomic<int64_t>& a, int64_t n) {
+    while (a.load(std::memory_order_acquire) < n) _mm_pause();
+  }
+  void post(int64_t n) { posted.store(n, std::memory_order_release); }
+  void finish(int64_t n) { done.store(n, std::memory_order_release); }
+};
+
 // ---- the forward pass -----------------------------------------------------------------------------------------
-// Rows [b0, b1) of the candidates u (B, N, U) -> y (B, N, NY), records rec (B, N, R.size).
+// The recurrent products of a forward pass split by product: relay, and (M, 4 l1), (M, 4 l2) results.
+struct Recurrent {
+  Relay* relay;
+  float *r1, *r2;
+};
+
+// Rows [b0, b1) of the candidates u (B, N, U) -> y (B, N, NY), records rec (B, N, R.size). With `rc`, the LSTMs'
+// recurrent products come from forward_recurrent on another thread (the first LSTM's after post 2j + 1 of step j,
+// the second's after post 2j + 2).
 void forward_rows(const Sizes& z, const Net& w, const float* start, const float* u, int64_t steps, int64_t b0,
-                  int64_t b1, float* y, float* rec) {
+                  int64_t b1, float* y, float* rec, const Recurrent* rc) {
   const Rec R = record(z);
   const int64_t M = b1 - b0, ld = steps * R.size;  // consecutive candidates' records of one step are ld apart
   const float *base0 = start, *base1 = start + z.e1, *h1_0 = base1 + z.e1, *c1_0 = h1_0 + z.l1,
@@ -412,13 +438,24 @@ void forward_rows(const Sizes& z, const Net& w, const float* start, const float*
 
   // a tanh layer: the product (bias included), then tanh on the rows written
   auto dense = [&](float* q, int64_t K, int64_t N, int64_t in, const Mat& m, const float* b, int64_t out) {
-    gemm(M, K, N, q + in, ld, m.panels, b, q + out, ld);
+    gemm(M, K, N, q + in, ld, m.panels, m.K, b, q + out, ld);
     for (int64_t r = 0; r < M; ++r) tanh_inplace(q + r * ld + out, N);
   };
-  // an LSTM: the gates' pre-activations, then the cell (c_prev rows ld apart; it may be the c slot itself)
-  auto lstm = [&](float* q, int64_t K, int64_t l, int64_t in, const Mat& m, const float* b, int64_t gt, int64_t c,
-                  int64_t tc, int64_t h, const float* c_prev) {
-    gemm(M, K, 4 * l, q + in, ld, m.panels, b, q + gt, ld);
+  // an LSTM over input rows [in, in + Kx) and the recurrent ones after them: the gates' pre-activations, then the
+  // cell (c_prev rows ld apart; it may be the c slot itself). rp: the recurrent product, ready after result `ready`.
+  auto lstm = [&](float* q, int64_t Kx, int64_t l, int64_t in, const Mat& m, const float* b, int64_t gt, int64_t c,
+                  int64_t tc, int64_t h, const float* c_prev, const float* rp, int64_t ready) {
+    if (rp) {
+      gemm(M, Kx, 4 * l, q + in, ld, m.panels, m.K, b, q + gt, ld);
+      Relay::await(rc->relay->done, ready);
+      for (int64_t r = 0; r < M; ++r) {
+        float* g = q + r * ld + gt;
+        const float* a = rp + r * 4 * l;
+        for (int64_t i = 0; i < 4 * l; ++i) g[i] += a[i];
+      }
+    } else {
+      gemm(M, m.K, 4 * l, q + in, ld, m.panels, m.K, b, q + gt, ld);
+    }
     for (int64_t r = 0; r < M; ++r) {
       float* qr = q + r * ld;
       float *gi = qr + gt, *gf = gi + l, *gg = gi + 2 * l, *go = gi + 3 * l;
@@ -456,12 +493,35 @@ void forward_rows(const Sizes& z, const Net& w, const float* start, const float*
     dense(q, z.e1, z.e2, R.a0, w.w1, w.b1, R.a1);
     dense(q, z.e2, z.e3, R.a1, w.w2, w.b2, R.a2);
     // step 0's c_prev was copied into this step's c slot; the cell reads each unit before it writes it
-    lstm(q, z.e3 + z.l1, z.l1, R.a2, w.lw1, w.lb1, R.gt1, R.c1, R.tc1, R.h1, j == 0 ? q + R.c1 : q - R.size + R.c1);
-    lstm(q, z.l1 + z.l2, z.l2, R.h1, w.lw2, w.lb2, R.gt2, R.c2, R.tc2, R.h2, j == 0 ? q + R.c2 : q - R.size + R.c2);
+    lstm(q, z.e3, z.l1, R.a2, w.lw1, w.lb1, R.gt1, R.c1, R.tc1, R.h1, j == 0 ? q + R.c1 : q - R.size + R.c1,
+         rc ? rc->r1 : nullptr, 2 * j + 1);
+    if (rc) rc->relay->post(2 * j + 1);
+    lstm(q, z.l1, z.l2, R.h1, w.lw2, w.lb2, R.gt2, R.c2, R.tc2, R.h2, j == 0 ? q + R.c2 : q - R.size + R.c2,
+         rc ? rc->r2 : nullptr, 2 * j + 2);
+    if (rc) rc->relay->post(2 * j + 2);
     dense(q, z.l2, z.d1, R.h2, w.dw0, w.db0, R.o0);
     dense(q, z.d1, z.d2, R.o0, w.dw1, w.db1, R.o1);
     dense(q, z.d2, z.d3, R.o1, w.dw2, w.db2, R.o2);
-    gemm(M, z.d3, z.NY, q + R.o2, ld, w.wo.panels, w.bo, y + (b0 * steps + j) * z.NY, steps * z.NY);
+    gemm(M, z.d3, z.NY, q + R.o2, ld, w.wo.panels, w.wo.K, w.bo, y + (b0 * steps + j) * z.NY, steps * z.NY);
+  }
+}
+
+// The second thread's part of forward_rows(..., 0, M, ..., &rc): h_prev W_h of both LSTMs, step by step.
+void forward_recurrent(const Sizes& z, const Net& w, const float* start, int64_t steps, int64_t M, const float* rec,
+                       const Recurrent& rc) {
+  const Rec R = record(z);
+  const int64_t ld = steps * R.size;
+  const float *h1_0 = start + 2 * z.e1, *h2_0 = h1_0 + 2 * z.l1;
+  for (int64_t j = 0; j < steps; ++j) {
+    // h_prev: step 0's from start, one row for all; later, the previous step's records
+    const float* h1 = j ? rec + (j - 1) * R.size + R.h1 : h1_0;
+    const float* h2 = j ? rec + (j - 1) * R.size + R.h2 : h2_0;
+    Relay::await(rc.relay->posted, 2 * j - 1);
+    gemm(M, z.l1, 4 * z.l1, h1, j ? ld : 0, w.lw1.panels + z.e3 * kPanel, w.lw1.K, nullptr, rc.r1, 4 * z.l1);
+    rc.relay->finish(2 * j + 1);
+    Relay::await(rc.relay->posted, 2 * j);
+    gemm(M, z.l2, 4 * z.l2, h2, j ? ld : 0, w.lw2.panels + z.l1 * kPanel, w.lw2.K, nullptr, rc.r2, 4 * z.l2);
+    rc.relay->finish(2 * j + 2);
   }
 }
 
@@ -489,15 +549,27 @@ ffi::Error forward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> sta
   const float* uu = u.typed_data();
   float* yy = y->typed_data();
   float* rr = rec->typed_data();
-  // The threads split the candidates, each running its rows through every step: they meet once per call. (Splitting
-  // each layer's columns instead, for fewer candidates, was measured slower: every layer's input then crosses cores.)
   Pool& p = pool();
+  if (p.size() >= 2 && B == 1) {  // one candidate: the recurrent products on the second thread
+    std::vector<float> scratch(static_cast<size_t>(B * 4 * (z.l1 + z.l2)));
+    Relay relay;
+    const Recurrent rc{&relay, scratch.data(), scratch.data() + B * 4 * z.l1};
+    auto part = [&](int i) {
+      if (i == 0)
+        forward_rows(z, w, st, uu, steps, 0, B, yy, rr, &rc);
+      else
+        forward_recurrent(z, w, st, steps, B, rr, rc);
+    };
+    if (p.run(2, part)) return ffi::Error::Success();
+  }
+  // More: the threads split the candidates, each running its rows through every step, so they meet once per call.
+  // (Splitting each layer's columns instead was measured slower: every layer's input then crosses cores.)
   const int n = static_cast<int>(std::min<int64_t>(B, p.size()));
   auto part = [&](int i) {
     const int64_t b0 = B * i / n, b1 = B * (i + 1) / n;
-    forward_rows(z, w, st, uu, steps, b0, b1, yy, rr);
+    forward_rows(z, w, st, uu, steps, b0, b1, yy, rr, nullptr);
   };
-  if (n <= 1 || !p.run(n, part)) forward_rows(z, w, st, uu, steps, 0, B, yy, rr);
+  if (n <= 1 || !p.run(n, part)) forward_rows(z, w, st, uu, steps, 0, B, yy, rr, nullptr);
   return ffi::Error::Success();
 }
 
@@ -516,17 +588,32 @@ void cell_backward(int64_t l, const float* gt, const float* c_prev, const float*
   }
 }
 
-// One candidate's d(loss)/d(u_seq) `out` (N, U) from its records, given d(loss)/d(outputs) `dy` (N, NY). (Splitting
-// the products' rows between two threads was measured no faster: each product's input then crosses cores.)
+// What the recurrent products of a backward pass exchange: each LSTM's d gates at step j and d h_prev from them
+// (needed at step j - 1), and, with two threads, their relay.
+struct Handover {
+  explicit Handover(const Sizes& z) : dg1(4 * z.l1), dg2(4 * z.l2), dh1(z.l1), dh2(z.l2) {}
+  std::vector<float> dg1, dg2, dh1, dh2;
+  Relay relay;
+};
+
+// d h_prev = d gates W_h^T: the LSTM matrix's rows after its first Kx (the recurrent input's).
+inline void recurrent_t(const Mat& m, int64_t Kx, const float* dg, float* dh) {
+  gemv_t(m.K - Kx, m.N, m.rows + Kx * m.N, dg, dh);
+}
+
+// One candidate's d(loss)/d(u_seq) `out` (N, U) from its records, given d(loss)/d(outputs) `dy` (N, NY). Two
+// threads: `two`, and backward_recurrent on the other thread computes the recurrent products (post n at step j:
+// n = 2 (N - 1 - j) + 1 for the second LSTM's gates, + 2 for the first's). Step 0 skips what only feeds the initial
+// state and the observed input.
 void backward_seq(const Sizes& z, const Net& w, const float* records, int64_t steps, const float* c1_0,
-                  const float* c2_0, const float* dy, float* out) {
+                  const float* c2_0, const float* dy, float* out, Handover& ho, bool two) {
   const Rec R = record(z);
   auto buf = [](int64_t n) { return std::vector<float>(static_cast<size_t>(n), 0.0f); };
-  // carried from step j + 1: cell states, recurrent h's, fed-back outputs
-  std::vector<float> dc1 = buf(z.l1), dc2 = buf(z.l2), dh1 = buf(z.l1), dh2 = buf(z.l2), dfb = buf(z.NY);
+  // carried from step j + 1: cell states, fed-back outputs (and ho's d h_prev)
+  std::vector<float> dc1 = buf(z.l1), dc2 = buf(z.l2), dfb = buf(z.NY);
   std::vector<float> gy = buf(z.NY), g3 = buf(z.d3), g2 = buf(z.d2), g1 = buf(z.d1), gh2 = buf(z.l2),
-                     dg2 = buf(4 * z.l2), t2 = buf(z.l1 + z.l2), gh1 = buf(z.l1), dg1 = buf(4 * z.l1),
-                     t1 = buf(z.e3 + z.l1), ga2 = buf(z.e3), ga1 = buf(z.e2), ga0 = buf(z.e1), t0 = buf(z.U + z.NY);
+                     gh1 = buf(z.l1), t1 = buf(z.e3), ga1 = buf(z.e2), ga0 = buf(z.e1), t0 = buf(z.U + z.NY);
+  float *dg1 = ho.dg1.data(), *dg2 = ho.dg2.data(), *dh1 = ho.dh1.data(), *dh2 = ho.dh2.data();
   // y = g @ W.T (+ add) (* (1 - act^2))
   auto back = [](const Mat& m, const float* g, float* yv, const float* add, const float* act) {
     gemv_t(m.K, m.N, m.rows, g, yv);
@@ -539,24 +626,45 @@ void backward_seq(const Sizes& z, const Net& w, const float* records, int64_t st
     const float* q = records + j * R.size;
     const float* c1p = j == 0 ? c1_0 : q - R.size + R.c1;
     const float* c2p = j == 0 ? c2_0 : q - R.size + R.c2;
+    const int64_t n = 2 * (steps - 1 - j);  // posts before this step's
     for (int64_t i = 0; i < z.NY; ++i) gy[i] = dy[j * z.NY + i] + dfb[i];
     back(w.wo, gy.data(), g3.data(), nullptr, q + R.o2);
     back(w.dw2, g3.data(), g2.data(), nullptr, q + R.o1);
     back(w.dw1, g2.data(), g1.data(), nullptr, q + R.o0);
-    back(w.dw0, g1.data(), gh2.data(), dh2.data(), nullptr);
-    cell_backward(z.l2, q + R.gt2, c2p, q + R.tc2, gh2.data(), dc2.data(), dg2.data());
-    back(w.lw2, dg2.data(), t2.data(), nullptr, nullptr);  // [d h1 | d h2_prev]
-    for (int64_t i = 0; i < z.l1; ++i) gh1[i] = t2[i] + dh1[i];
-    std::memcpy(dh2.data(), t2.data() + z.l1, z.l2 * sizeof(float));
-    cell_backward(z.l1, q + R.gt1, c1p, q + R.tc1, gh1.data(), dc1.data(), dg1.data());
-    back(w.lw1, dg1.data(), t1.data(), nullptr, nullptr);  // [d a2 | d h1_prev]
-    std::memcpy(dh1.data(), t1.data() + z.e3, z.l1 * sizeof(float));
-    for (int64_t i = 0; i < z.e3; ++i) ga2[i] = t1[i] * (1.0f - q[R.a2 + i] * q[R.a2 + i]);
-    back(w.w2, ga2.data(), ga1.data(), nullptr, q + R.a1);
+    if (two && n > 0) Relay::await(ho.relay.done, n - 1);  // dh2 from step j + 1 (zero at the last step)
+    back(w.dw0, g1.data(), gh2.data(), dh2, nullptr);
+    cell_backward(z.l2, q + R.gt2, c2p, q + R.tc2, gh2.data(), dc2.data(), dg2);
+    if (j > 0 && two) ho.relay.post(n + 1);
+    if (j > 0 && !two) recurrent_t(w.lw2, z.l1, dg2, dh2);
+    gemv_t(z.l1, w.lw2.N, w.lw2.rows, dg2, gh1.data());  // d h1: the rows of the input part
+    if (two && n > 0) Relay::await(ho.relay.done, n);  // dh1 from step j + 1
+    for (int64_t i = 0; i < z.l1; ++i) gh1[i] += dh1[i];
+    cell_backward(z.l1, q + R.gt1, c1p, q + R.tc1, gh1.data(), dc1.data(), dg1);
+    if (j > 0 && two) ho.relay.post(n + 2);
+    if (j > 0 && !two) recurrent_t(w.lw1, z.e3, dg1, dh1);
+    gemv_t(z.e3, w.lw1.N, w.lw1.rows, dg1, t1.data());  // d a2
+    for (int64_t i = 0; i < z.e3; ++i) t1[i] *= 1.0f - q[R.a2 + i] * q[R.a2 + i];
+    back(w.w2, t1.data(), ga1.data(), nullptr, q + R.a1);
     back(w.w1, ga1.data(), ga0.data(), nullptr, q + R.a0);
-    back(w.w0, ga0.data(), t0.data(), nullptr, nullptr);  // [d u | d y_prev]
-    std::memcpy(out + j * z.U, t0.data(), z.U * sizeof(float));
-    std::memcpy(dfb.data(), t0.data() + z.U, z.NY * sizeof(float));
+    if (j > 0) {
+      back(w.w0, ga0.data(), t0.data(), nullptr, nullptr);  // [d u | d y_prev]
+      std::memcpy(out + j * z.U, t0.data(), z.U * sizeof(float));
+      std::memcpy(dfb.data(), t0.data() + z.U, z.NY * sizeof(float));
+    } else {
+      gemv_t(z.U, w.w0.N, w.w0.rows, ga0.data(), out);  // d u only: step 0's fed-back input is the observation
+    }
+  }
+}
+
+// The second thread's part of backward_seq(..., two = true).
+void backward_recurrent(const Sizes& z, const Net& w, int64_t steps, Handover& ho) {
+  for (int64_t n = 0; n < 2 * (steps - 1); n += 2) {
+    Relay::await(ho.relay.posted, n + 1);
+    recurrent_t(w.lw2, z.l1, ho.dg2.data(), ho.dh2.data());
+    ho.relay.finish(n + 1);
+    Relay::await(ho.relay.posted, n + 2);
+    recurrent_t(w.lw1, z.e3, ho.dg1.data(), ho.dh1.data());
+    ho.relay.finish(n + 2);
   }
 }
 
@@ -575,7 +683,20 @@ ffi::Error backward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> st
   if (k < 0 || k >= B) return ffi::Error::InvalidArgument("dpmpb_mpc_backward: candidate index out of range");
   const float* records = rec.typed_data() + k * steps * R.size;
   const float *c1_0 = start.typed_data() + 2 * z.e1 + z.l1, *c2_0 = c1_0 + z.l1 + z.l2;
-  backward_seq(z, w, records, steps, c1_0, c2_0, dy.typed_data(), du->typed_data());
+  const float* g = dy.typed_data();
+  float* out = du->typed_data();
+  Handover ho(z);
+  Pool& p = pool();
+  if (p.size() >= 2 && steps > 1) {
+    auto part = [&](int i) {
+      if (i == 0)
+        backward_seq(z, w, records, steps, c1_0, c2_0, g, out, ho, true);
+      else
+        backward_recurrent(z, w, steps, ho);
+    };
+    if (p.run(2, part)) return ffi::Error::Success();
+  }
+  backward_seq(z, w, records, steps, c1_0, c2_0, g, out, ho, false);
   return ffi::Error::Success();
 }
 
