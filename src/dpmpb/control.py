@@ -502,7 +502,7 @@ class Controller:
             if not has_prev:
                 return ControlStep(u=np.asarray(self._units.u(self._u_prev)), state=state, prediction=None)
             host, self._u_prev, state = self._call(self._params, state, x, p, self._lo, self._hi)
-            host = jax.device_get(host)
+            host = _to_host(host)
             return ControlStep(u=host["u"], state=state, prediction=host["prediction"])
         host, self._u_seq, self._u_prev, state = self._call(
             self._params,
@@ -517,7 +517,7 @@ class Controller:
             self.refs(refs),
             np.int32(self._t),
         )
-        host = jax.device_get(host)
+        host = _to_host(host)
         self._t += 1
         return ControlStep(
             u=host["u_seq"][0],
@@ -529,6 +529,11 @@ class Controller:
             losses=host["losses"],
             epochs=int(host["epochs"]),
         )
+
+
+def _to_host(tree: Any) -> Any:
+    """`tree`'s arrays as NumPy arrays: what `jax.device_get` gives, without its per-call cost (about 0.1 ms a step)."""
+    return jax.tree_util.tree_map(np.asarray, tree)
 
 
 def _advance(params: Params, layout: Layout, state: State, x: jax.Array, p: jax.Array, has_prev: jax.Array):
