@@ -37,7 +37,7 @@ def test_the_kernels_build_and_load_here():
 @pytest.mark.parametrize("layout_name", list(LAYOUTS))
 @pytest.mark.parametrize(("batch", "steps"), [(1, 5), (2, 5), (7, 5), (13, 5), (1, 1), (3, 1)])
 def test_the_kernels_compute_what_the_jax_passes_compute(layout_name, batch, steps):
-    """One candidate: the recurrent products on the second thread (forward and backward); more: split by candidate
+    """1-3 candidates: the recurrent products on the second thread (and the backward pass); more: split by candidate
     (1-6 rows a block); one step: nothing to hand over."""
     model_cfg, outputs = LAYOUTS[layout_name]
     layout = make_layout(synthetic.config(model=model_cfg), outputs)

@@ -5,7 +5,7 @@
 // (dpmpb/control.py `_backward`). Same arithmetic as the JAX versions, arranged for a few rows on a CPU: register-
 // blocked AVX2 products with the bias and activation applied on the rows just written, weights used in place.
 // Two threads share the work: several candidates are split between them (each runs its rows through every step, so
-// they meet once per call); one sequence (the backward pass, a single candidate) gives the second thread the LSTMs'
+// they meet once per call); one sequence (the backward pass) or a few candidates give the second thread the LSTMs'
 // recurrent products, which are off the critical path (see Relay).
 //
 // Weights: one float32 vector, packed by dpmpb/native.py `pack` in the order of `Net` below.
@@ -212,6 +212,8 @@ inline void panel_rows(int64_t K, const float* X, int64_t ldx, const float* P, c
     for (int s = 0; s < KS; ++s) {
       const float* w = P + (k + s) * kPanel;
       __m256 w0 = _mm256_loadu_ps(w), w1 = _mm256_loadu_ps(w + 8);
+      // In registers: the compiler would otherwise load them again for every row (measured: 2-4 rows 15-25% slower)
+      if (MR > 1 && MR < 5) __asm__("" : "+x"(w0), "+x"(w1));
 #pragma GCC unroll 8
       for (int r = 0; r < MR; ++r) {
         __m256 a = _mm256_broadcast_ss(X + r * ldx + k + s);
@@ -550,7 +552,9 @@ ffi::Error forward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> sta
   float* yy = y->typed_data();
   float* rr = rec->typed_data();
   Pool& p = pool();
-  if (p.size() >= 2 && B == 1) {  // one candidate: the recurrent products on the second thread
+  // Up to 3 candidates: the recurrent products on the second thread (measured faster than splitting 2 or 3
+  // candidates; from 4, the 4-row products' 8 accumulators bind and splitting the candidates is faster)
+  if (p.size() >= 2 && B <= 3) {
     std::vector<float> scratch(static_cast<size_t>(B * 4 * (z.l1 + z.l2)));
     Relay relay;
     const Recurrent rc{&relay, scratch.data(), scratch.data() + B * 4 * z.l1};
