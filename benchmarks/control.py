@@ -119,6 +119,7 @@ def main() -> None:
         "compile_s": round(compile_s, 2),
         "native": native.available(),
         "threads": native.threads(),
+        "contended": native.contended(),  # times the kernels fell back to one thread for 200 ms (a busy CPU)
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
     print(json.dumps(row))

@@ -6,6 +6,7 @@ import platform
 import shutil
 import subprocess
 import sys
+import time
 
 import jax
 import jax.numpy as jnp
@@ -33,12 +34,8 @@ def test_the_kernels_build_and_load_here():
     assert native.threads() >= 1
 
 
-@needs_native
-@pytest.mark.parametrize("layout_name", list(LAYOUTS))
-@pytest.mark.parametrize(("batch", "steps"), [(1, 5), (2, 5), (7, 5), (13, 5), (1, 1), (3, 1)])
-def test_the_kernels_compute_what_the_jax_passes_compute(layout_name, batch, steps):
-    """1-3 candidates: the recurrent products on the second thread (and the backward pass); more: split by candidate
-    (1-6 rows a block); one step: nothing to hand over."""
+def _passes(layout_name, batch, steps):
+    """(JAX outputs, JAX d u_seq of candidates 0 and the last, native passes) on random weights, state and controls."""
     model_cfg, outputs = LAYOUTS[layout_name]
     layout = make_layout(synthetic.config(model=model_cfg), outputs)
     params = network.init_params(jax.random.PRNGKey(3), layout)
@@ -54,13 +51,55 @@ def test_the_kernels_compute_what_the_jax_passes_compute(layout_name, batch, ste
     start = jnp.concatenate([st.base0, st.base1, *state])
 
     y_ref, res = jax.jit(control._forward)(fp, st, u)
-    y, records = jax.jit(lambda w, s, u: native.forward(w, s, u, size))(fp["packed"], start, u)
+    back_ref = jax.jit(control._backward, static_argnums=1)
+    which = sorted({0, batch - 1})
+    du_ref = [back_ref(fp, layout, res, k, dy) for k in which]
+    fwd = jax.jit(lambda w, s, u: native.forward(w, s, u, size))
+    bwd = jax.jit(lambda w, s, r, k, dy: native.backward(w, s, r, k, dy, size))
+
+    def run():
+        y, records = fwd(fp["packed"], start, u)
+        return y, [bwd(fp["packed"], start, records, k, dy) for k in which]
+
+    return y_ref, du_ref, run
+
+
+def _assert_same(ref, got):
+    (y_ref, du_ref), (y, du) = ref, got
     np.testing.assert_allclose(y, y_ref, atol=2e-6, rtol=2e-5)
+    for a, b in zip(du, du_ref, strict=True):
+        np.testing.assert_allclose(a, b, atol=2e-6, rtol=2e-5)
+
+
+@needs_native
+@pytest.mark.parametrize("layout_name", list(LAYOUTS))
+@pytest.mark.parametrize(("batch", "steps"), [(1, 5), (2, 5), (7, 5), (13, 5), (1, 1), (3, 1)])
+def test_the_kernels_compute_what_the_jax_passes_compute(layout_name, batch, steps):
+    """1-3 candidates: the recurrent products on the second thread (and the backward pass); more: split by candidate
+    (1-6 rows a block); one step: nothing to hand over."""
+    y_ref, du_ref, run = _passes(layout_name, batch, steps)
     assert np.abs(y_ref).max() > 0.05  # a real signal, not zeros on both sides
-    for k in sorted({0, batch - 1}):
-        du_ref = jax.jit(control._backward, static_argnums=1)(fp, layout, res, k, dy)
-        du = jax.jit(lambda w, s, r, k, dy: native.backward(w, s, r, k, dy, size))(fp["packed"], start, records, k, dy)
-        np.testing.assert_allclose(du, du_ref, atol=2e-6, rtol=2e-5)
+    _assert_same((y_ref, du_ref), run())
+
+
+@needs_native
+def test_on_a_busy_cpu_they_fall_back_to_one_thread_and_compute_the_same():
+    """A busy process on every core: the second thread is often not running when the first waits for it; the passes
+    notice, run on one thread for a while (`contended` counts it), and give the same results."""
+    y_ref, du_ref, run = _passes("panels", 1, 5)
+    run()  # compiled before the clock starts
+    before = native.contended()
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
+    try:
+        deadline = time.monotonic() + 60.0
+        while native.contended() == before and time.monotonic() < deadline:
+            _assert_same((y_ref, du_ref), run())
+        _assert_same((y_ref, du_ref), run())
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    assert native.contended() > before
 
 
 @needs_native

@@ -12,7 +12,8 @@ possible (no compiler, not Linux/x86-64, a GPU backend) `available()` says so on
 its JAX path, which computes the same thing. Environment:
 
 - `DPMPB_NATIVE=0`: never use the native code (the JAX path);
-- `DPMPB_THREADS=N`: threads for the candidate batch (default 2, at most the CPU count).
+- `DPMPB_THREADS=N`: threads for the passes (default 2, at most the CPU count). Where other work keeps the CPU busy,
+  two threads wait for each other; the kernels notice and run on one for a while (`contended()` counts it).
 """
 
 from __future__ import annotations
@@ -95,6 +96,7 @@ def _library() -> ctypes.CDLL | None:
         log.warning("native controller kernels unavailable (%s): using the JAX path", exc)
         return None
     lib.dpmpb_mpc_record_size.restype = ctypes.c_int64
+    lib.dpmpb_mpc_contended.restype = ctypes.c_int64
     lib.dpmpb_mpc_record_size.argtypes = [ctypes.POINTER(ctypes.c_int64)]
     return lib
 
@@ -108,6 +110,12 @@ def threads() -> int:
     """Threads the native forward pass splits the candidates between."""
     lib = _library()
     return int(lib.dpmpb_mpc_threads()) if lib is not None else 1
+
+
+def contended() -> int:
+    """How often two-thread passes found the CPU busy with other work, so that the next 200 ms of passes ran on one."""
+    lib = _library()
+    return int(lib.dpmpb_mpc_contended()) if lib is not None else 0
 
 
 def sizes(u_dim: int, n_y: int, units: tuple[int, ...]) -> np.ndarray:

@@ -13,12 +13,16 @@
 // the u and fed-back terms at step 0 and at later steps, and the initial LSTM state.
 
 #include <immintrin.h>
+#include <linux/futex.h>
+#include <sys/syscall.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
+#include <climits>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
@@ -332,6 +336,80 @@ void gemv_t(int64_t K, int64_t N, const float* W, const float* g, float* y) {
 }
 
 // ---- threads ------------------------------------------------------------------------------------------------------
+int64_t now_ns() {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
+
+// Contention: with more busy threads than cores, a pass on two threads waits for the one that is not running (with a
+// busy process beside it, a light control step took 13 ms on two threads against 3.6 ms on one). Three passes in a
+// row that each waited over 0.5 ms for the other thread's work (`slow_wait`, set by Count::wait_until) make the next
+// 200 ms of passes run on one thread; then two are tried again. (On this quiet but shared VM that happens a few
+// times a minute, at no measurable cost; with a busy process beside it, a light step takes 3.7 ms.)
+std::atomic<int64_t> solo_until{0}, contended{0};
+std::atomic<int> slow_streak{0};
+thread_local bool slow_wait = false;
+
+bool solo() { return now_ns() < solo_until.load(std::memory_order_relaxed); }
+
+// After a two-thread pass on this thread.
+void after_two_threads() {
+  if (!slow_wait) {
+    slow_streak.store(0, std::memory_order_relaxed);
+    return;
+  }
+  slow_wait = false;
+  if (slow_streak.fetch_add(1, std::memory_order_relaxed) + 1 < 3) return;
+  slow_streak.store(0, std::memory_order_relaxed);
+  solo_until.store(now_ns() + 200'000'000, std::memory_order_relaxed);
+  contended.fetch_add(1, std::memory_order_relaxed);
+}
+
+class Count {
+ public:
+  void set(int32_t v) {
+    v_.store(v, std::memory_order_seq_cst);
+    wake();
+  }
+  void add(int32_t d) {
+    v_.fetch_add(d, std::memory_order_seq_cst);
+    wake();
+  }
+  template <class F>
+  void wait_until(F ok, bool telling = false) const {  // until ok(count); telling: a long wait sets slow_wait
+    const auto since = std::chrono::steady_clock::now();
+    bool slept = false;
+    for (int spins = 1;; ++spins) {
+      int32_t v = v_.load(std::memory_order_acquire);
+      if (ok(v)) {
+        if (telling && slept && std::chrono::steady_clock::now() - since > kSlow) slow_wait = true;
+        return;
+      }
+      if (spins % 64 != 0 || std::chrono::steady_clock::now() - since < kSpin) {
+        _mm_pause();
+        continue;
+      }
+      slept = true;
+      sleepers_.fetch_add(1, std::memory_order_seq_cst);
+      v = v_.load(std::memory_order_seq_cst);
+      if (!ok(v)) syscall(SYS_futex, raw(), FUTEX_WAIT_PRIVATE, v, nullptr, nullptr, 0);
+      sleepers_.fetch_sub(1, std::memory_order_relaxed);
+    }
+  }
+
+ private:
+  static constexpr std::chrono::microseconds kSpin{50};
+  static constexpr std::chrono::microseconds kSlow{500};
+  int32_t* raw() const { return reinterpret_cast<int32_t*>(const_cast<std::atomic<int32_t>*>(&v_)); }
+  void wake() {
+    if (sleepers_.load(std::memory_order_seq_cst) > 0)
+      syscall(SYS_futex, raw(), FUTEX_WAKE_PRIVATE, INT32_MAX, nullptr, nullptr, 0);
+  }
+  static_assert(sizeof(std::atomic<int32_t>) == sizeof(int32_t), "a futex is a plain int");
+  std::atomic<int32_t> v_{0};
+  mutable std::atomic<int32_t> sleepers_{0};
+};
+
 // A few persistent workers that spin a while after each task (a control step's next call comes within
 // microseconds) and then sleep. One caller at a time; a concurrent caller runs its work alone, and so does a forked
 // child (it has no workers). The workers live as long as the process.
@@ -352,14 +430,14 @@ class Pool {
     if (!busy.owns_lock()) return false;
     task_ = &task;
     active_ = n;
-    pending_.store(n - 1, std::memory_order_relaxed);
+    pending_.set(n - 1);
     {
       std::lock_guard<std::mutex> lk(m_);
       gen_.fetch_add(1, std::memory_order_release);
     }
     cv_.notify_all();
     task(0);
-    while (pending_.load(std::memory_order_acquire) > 0) _mm_pause();
+    pending_.wait_until([](int32_t v) { return v <= 0; });
     return true;
   }
 
@@ -379,7 +457,7 @@ class Pool {
       seen = gen_.load(std::memory_order_acquire);
       if (index < active_) {
         (*task_)(index);
-        pending_.fetch_sub(1, std::memory_order_release);
+        pending_.add(-1);
       }
     }
   }
@@ -388,7 +466,7 @@ class Pool {
   std::mutex m_, busy_;
   std::condition_variable cv_;
   std::atomic<uint64_t> gen_{0};
-  std::atomic<int> pending_{0};
+  Count pending_;
   const std::function<void(int)>* task_ = nullptr;
   int active_ = 0;
 };
@@ -412,13 +490,14 @@ Pool& pool() {  // never destroyed: its threads end with the process
 // second thread computes them while the first runs everything else, so that each streams only its part of the
 // weights. The threads hand over through two counters: the first posts its n-th input, the second its n-th result.
 struct Relay {
-  alignas(64) std::atomic<int64_t> posted{0};
-  alignas(64) std::atomic<int64_t> done{0};
-  static void await(const std::atomic<int64_t>& a, int64_t n) {
-    while (a.load(std::memory_order_acquire) < n) _mm_pause();
+  alignas(64) Count posted;
+  alignas(64) Count done;
+  // n >= 2: the other thread is known to run (n <= 1 may wait for a worker waking up), so a long wait is contention
+  static void await(const Count& c, int64_t n) {
+    c.wait_until([n](int32_t v) { return v >= n; }, n >= 2);
   }
-  void post(int64_t n) { posted.store(n, std::memory_order_release); }
-  void finish(int64_t n) { done.store(n, std::memory_order_release); }
+  void post(int64_t n) { posted.set(static_cast<int32_t>(n)); }
+  void finish(int64_t n) { done.set(static_cast<int32_t>(n)); }
 };
 
 // ---- the forward pass -----------------------------------------------------------------------------------------
@@ -554,7 +633,7 @@ ffi::Error forward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> sta
   Pool& p = pool();
   // Up to 3 candidates: the recurrent products on the second thread (measured faster than splitting 2 or 3
   // candidates; from 4, the 4-row products' 8 accumulators bind and splitting the candidates is faster)
-  if (p.size() >= 2 && B <= 3) {
+  if (p.size() >= 2 && B <= 3 && !solo()) {
     std::vector<float> scratch(static_cast<size_t>(B * 4 * (z.l1 + z.l2)));
     Relay relay;
     const Recurrent rc{&relay, scratch.data(), scratch.data() + B * 4 * z.l1};
@@ -564,7 +643,10 @@ ffi::Error forward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> sta
       else
         forward_recurrent(z, w, st, steps, B, rr, rc);
     };
-    if (p.run(2, part)) return ffi::Error::Success();
+    if (p.run(2, part)) {
+      after_two_threads();
+      return ffi::Error::Success();
+    }
   }
   // More: the threads split the candidates, each running its rows through every step, so they meet once per call.
   // (Splitting each layer's columns instead was measured slower: every layer's input then crosses cores.)
@@ -573,7 +655,7 @@ ffi::Error forward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> sta
     const int64_t b0 = B * i / n, b1 = B * (i + 1) / n;
     forward_rows(z, w, st, uu, steps, b0, b1, yy, rr, nullptr);
   };
-  if (n <= 1 || !p.run(n, part)) forward_rows(z, w, st, uu, steps, 0, B, yy, rr, nullptr);
+  if (n <= 1 || solo() || !p.run(n, part)) forward_rows(z, w, st, uu, steps, 0, B, yy, rr, nullptr);
   return ffi::Error::Success();
 }
 
@@ -691,14 +773,17 @@ ffi::Error backward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> st
   float* out = du->typed_data();
   Handover ho(z);
   Pool& p = pool();
-  if (p.size() >= 2 && steps > 1) {
+  if (p.size() >= 2 && steps > 1 && !solo()) {
     auto part = [&](int i) {
       if (i == 0)
         backward_seq(z, w, records, steps, c1_0, c2_0, g, out, ho, true);
       else
         backward_recurrent(z, w, steps, ho);
     };
-    if (p.run(2, part)) return ffi::Error::Success();
+    if (p.run(2, part)) {
+      after_two_threads();
+      return ffi::Error::Success();
+    }
   }
   backward_seq(z, w, records, steps, c1_0, c2_0, g, out, ho, false);
   return ffi::Error::Success();
@@ -711,6 +796,8 @@ extern "C" int64_t dpmpb_mpc_record_size(const int64_t* s) {
 }
 
 extern "C" int dpmpb_mpc_threads() { return pool().size(); }
+
+extern "C" int64_t dpmpb_mpc_contended() { return contended.load(); }
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(dpmpb_mpc_forward, forward_impl,
                               ffi::Ffi::Bind()
