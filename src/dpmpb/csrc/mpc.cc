@@ -20,9 +20,9 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <climits>
 #include <cmath>
 #include <condition_variable>
-#include <climits>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
@@ -342,7 +342,8 @@ int64_t now_ns() {
 }
 
 // Contention: with more busy threads than cores, a pass on two threads waits for the one that is not running (with a
-// busy process beside it, a light control step took 13 ms on two threads against 3.6 ms on one). Three passes in a
+// busy process beside it, a light control step took 7.9 ms on two spinning threads, 240 ms under nice, against
+// 3.6 ms on one). Three passes in a
 // row that each waited over 0.5 ms for the other thread's work (`slow_wait`, set by Count::wait_until) make the next
 // 200 ms of passes run on one thread; then two are tried again. (On this quiet but shared VM that happens a few
 // times a minute, at no measurable cost; with a busy process beside it, a light step takes 3.7 ms.)
@@ -365,6 +366,9 @@ void after_two_threads() {
   contended.fetch_add(1, std::memory_order_relaxed);
 }
 
+// A count that one thread changes and another waits on. The waiter spins first (the answer usually comes within
+// microseconds), then sleeps in the kernel until the count changes, so that a thread it waits for that was
+// descheduled (more runnable threads than cores) can run.
 class Count {
  public:
   void set(int32_t v) {
