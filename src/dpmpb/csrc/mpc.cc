@@ -346,7 +346,7 @@ int64_t now_ns() {
 // 3.6 ms on one). Three passes in a
 // row that each waited over 0.5 ms for the other thread's work (`slow_wait`, set by Count::wait_until) make the next
 // 200 ms of passes run on one thread; then two are tried again. (On this quiet but shared VM that happens a few
-// times a minute, at no measurable cost; with a busy process beside it, a light step takes 3.7 ms.)
+// times a minute: heavy up to 2% slower, light no slower; with a busy process beside it, a light step takes 3.7 ms.)
 std::atomic<int64_t> solo_until{0}, contended{0};
 std::atomic<int> slow_streak{0};
 thread_local bool slow_wait = false;
