@@ -26,8 +26,8 @@ It is not `jax.grad` of `network.expand` but the same computation arranged for a
 - an epoch whose candidates are all worse leaves `u_seq`, hence `g` and the candidates, unchanged, so every later
   epoch would repeat it: the loop stops there (same result; the remaining losses are filled in);
 - on a CPU (`MpcSpec.native`, what `Controller` picks where `dpmpb.native.available()`), the two passes are native
-  kernels called from inside the compiled loop: the same arithmetic for a handful of rows, register-blocked, with the
-  candidates split between two threads. `_forward` / `_backward` below are the JAX version of the same two passes.
+  kernels called from inside the compiled loop: the same arithmetic for a handful of rows, register-blocked, on two
+  threads (see `dpmpb.native`). `_forward` / `_backward` below are the JAX version of the same two passes.
 
 `tests/test_control.py` checks the result against a plain step-by-step implementation over `network.expand`;
 `benchmarks/control.py` times it on SPEC section 13's presets.

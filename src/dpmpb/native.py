@@ -2,9 +2,10 @@
 
 The STM controller's batched forward pass over the candidates and its single-sequence backward pass are XLA FFI
 custom calls: the same arithmetic as `control._forward` / `control._backward`, written for a handful of rows on a CPU
-(register-blocked AVX2 products, bias and activation applied on the rows just written, the candidates split between
-two threads). They run inside the compiled optimisation like any other operation, so it stays one call; under
-`jax.vmap` they run once per item.
+(register-blocked AVX2 products, bias and activation applied on the rows just written; on two threads, which split
+four or more candidates between them, and otherwise share the products: the second takes the LSTMs' recurrent ones,
+which are off the critical path). They run inside the compiled optimisation like any other operation, so it stays
+one call; under `jax.vmap` they run once per item.
 
 The source is compiled once per machine with the system's C++ compiler (`g++` or `$CXX`) into the user's cache
 (`$XDG_CACHE_HOME/dpmpb/native`, by a temporary file and a rename) and loaded from there afterwards. Where that is not
@@ -96,8 +97,8 @@ def _library() -> ctypes.CDLL | None:
         log.warning("native controller kernels unavailable (%s): using the JAX path", exc)
         return None
     lib.dpmpb_mpc_record_size.restype = ctypes.c_int64
-    lib.dpmpb_mpc_contended.restype = ctypes.c_int64
     lib.dpmpb_mpc_record_size.argtypes = [ctypes.POINTER(ctypes.c_int64)]
+    lib.dpmpb_mpc_contended.restype = ctypes.c_int64
     return lib
 
 

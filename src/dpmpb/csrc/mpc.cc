@@ -496,13 +496,27 @@ Pool& pool() {  // never destroyed: its threads end with the process
 struct Relay {
   alignas(64) Count posted;
   alignas(64) Count done;
-  // n >= 2: the other thread is known to run (n <= 1 may wait for a worker waking up), so a long wait is contention
-  static void await(const Count& c, int64_t n) {
-    c.wait_until([n](int32_t v) { return v >= n; }, n >= 2);
+  // The first thread waits for result n. From n = 2 the other thread is known to run (before, it may be a worker
+  // waking up), so a long wait is contention.
+  void await_result(int64_t n) const {
+    done.wait_until([n](int32_t v) { return v >= n; }, n >= 2);
+  }
+  void await_input(int64_t n) const {  // the second thread waits for input n
+    posted.wait_until([n](int32_t v) { return v >= n; });
   }
   void post(int64_t n) { posted.set(static_cast<int32_t>(n)); }
   void finish(int64_t n) { done.set(static_cast<int32_t>(n)); }
 };
+
+// first() here and second() on a worker at the same time, if two threads are free and the CPU was not found busy
+// (see solo); false: neither ran.
+bool run_pair(const std::function<void()>& first, const std::function<void()>& second) {
+  Pool& p = pool();
+  if (p.size() < 2 || solo()) return false;
+  if (!p.run(2, [&](int i) { i == 0 ? first() : second(); })) return false;
+  after_two_threads();
+  return true;
+}
 
 // ---- the forward pass -----------------------------------------------------------------------------------------
 // The recurrent products of a forward pass split by product: relay, and (M, 4 l1), (M, 4 l2) results.
@@ -532,7 +546,7 @@ void forward_rows(const Sizes& z, const Net& w, const float* start, const float*
                   int64_t tc, int64_t h, const float* c_prev, const float* rp, int64_t ready) {
     if (rp) {
       gemm(M, Kx, 4 * l, q + in, ld, m.panels, m.K, b, q + gt, ld);
-      Relay::await(rc->relay->done, ready);
+      rc->relay->await_result(ready);
       for (int64_t r = 0; r < M; ++r) {
         float* g = q + r * ld + gt;
         const float* a = rp + r * 4 * l;
@@ -601,10 +615,10 @@ void forward_recurrent(const Sizes& z, const Net& w, const float* start, int64_t
     // h_prev: step 0's from start, one row for all; later, the previous step's records
     const float* h1 = j ? rec + (j - 1) * R.size + R.h1 : h1_0;
     const float* h2 = j ? rec + (j - 1) * R.size + R.h2 : h2_0;
-    Relay::await(rc.relay->posted, 2 * j - 1);
+    rc.relay->await_input(2 * j - 1);
     gemm(M, z.l1, 4 * z.l1, h1, j ? ld : 0, w.lw1.panels + z.e3 * kPanel, w.lw1.K, nullptr, rc.r1, 4 * z.l1);
     rc.relay->finish(2 * j + 1);
-    Relay::await(rc.relay->posted, 2 * j);
+    rc.relay->await_input(2 * j);
     gemm(M, z.l2, 4 * z.l2, h2, j ? ld : 0, w.lw2.panels + z.l1 * kPanel, w.lw2.K, nullptr, rc.r2, 4 * z.l2);
     rc.relay->finish(2 * j + 2);
   }
@@ -634,24 +648,17 @@ ffi::Error forward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> sta
   const float* uu = u.typed_data();
   float* yy = y->typed_data();
   float* rr = rec->typed_data();
-  Pool& p = pool();
   // Up to 3 candidates: the recurrent products on the second thread (measured faster than splitting 2 or 3
   // candidates; from 4, the 4-row products' 8 accumulators bind and splitting the candidates is faster)
-  if (p.size() >= 2 && B <= 3 && !solo()) {
+  if (B <= 3) {
     std::vector<float> scratch(static_cast<size_t>(B * 4 * (z.l1 + z.l2)));
     Relay relay;
     const Recurrent rc{&relay, scratch.data(), scratch.data() + B * 4 * z.l1};
-    auto part = [&](int i) {
-      if (i == 0)
-        forward_rows(z, w, st, uu, steps, 0, B, yy, rr, &rc);
-      else
-        forward_recurrent(z, w, st, steps, B, rr, rc);
-    };
-    if (p.run(2, part)) {
-      after_two_threads();
+    if (run_pair([&] { forward_rows(z, w, st, uu, steps, 0, B, yy, rr, &rc); },
+                 [&] { forward_recurrent(z, w, st, steps, B, rr, rc); }))
       return ffi::Error::Success();
-    }
   }
+  Pool& p = pool();
   // More: the threads split the candidates, each running its rows through every step, so they meet once per call.
   // (Splitting each layer's columns instead was measured slower: every layer's input then crosses cores.)
   const int n = static_cast<int>(std::min<int64_t>(B, p.size()));
@@ -721,17 +728,17 @@ void backward_seq(const Sizes& z, const Net& w, const float* records, int64_t st
     back(w.wo, gy.data(), g3.data(), nullptr, q + R.o2);
     back(w.dw2, g3.data(), g2.data(), nullptr, q + R.o1);
     back(w.dw1, g2.data(), g1.data(), nullptr, q + R.o0);
-    if (two && n > 0) Relay::await(ho.relay.done, n - 1);  // dh2 from step j + 1 (zero at the last step)
+    if (two && n > 0) ho.relay.await_result(n - 1);  // dh2 from step j + 1 (zero at the last step)
     back(w.dw0, g1.data(), gh2.data(), dh2, nullptr);
     cell_backward(z.l2, q + R.gt2, c2p, q + R.tc2, gh2.data(), dc2.data(), dg2);
     if (j > 0 && two) ho.relay.post(n + 1);
-    if (j > 0 && !two) recurrent_t(w.lw2, z.l1, dg2, dh2);
+    else if (j > 0) recurrent_t(w.lw2, z.l1, dg2, dh2);
     gemv_t(z.l1, w.lw2.N, w.lw2.rows, dg2, gh1.data());  // d h1: the rows of the input part
-    if (two && n > 0) Relay::await(ho.relay.done, n);  // dh1 from step j + 1
+    if (two && n > 0) ho.relay.await_result(n);  // dh1 from step j + 1
     for (int64_t i = 0; i < z.l1; ++i) gh1[i] += dh1[i];
     cell_backward(z.l1, q + R.gt1, c1p, q + R.tc1, gh1.data(), dc1.data(), dg1);
     if (j > 0 && two) ho.relay.post(n + 2);
-    if (j > 0 && !two) recurrent_t(w.lw1, z.e3, dg1, dh1);
+    else if (j > 0) recurrent_t(w.lw1, z.e3, dg1, dh1);
     gemv_t(z.e3, w.lw1.N, w.lw1.rows, dg1, t1.data());  // d a2
     for (int64_t i = 0; i < z.e3; ++i) t1[i] *= 1.0f - q[R.a2 + i] * q[R.a2 + i];
     back(w.w2, t1.data(), ga1.data(), nullptr, q + R.a1);
@@ -749,10 +756,10 @@ void backward_seq(const Sizes& z, const Net& w, const float* records, int64_t st
 // The second thread's part of backward_seq(..., two = true).
 void backward_recurrent(const Sizes& z, const Net& w, int64_t steps, Handover& ho) {
   for (int64_t n = 0; n < 2 * (steps - 1); n += 2) {
-    Relay::await(ho.relay.posted, n + 1);
+    ho.relay.await_input(n + 1);
     recurrent_t(w.lw2, z.l1, ho.dg2.data(), ho.dh2.data());
     ho.relay.finish(n + 1);
-    Relay::await(ho.relay.posted, n + 2);
+    ho.relay.await_input(n + 2);
     recurrent_t(w.lw1, z.e3, ho.dg1.data(), ho.dh1.data());
     ho.relay.finish(n + 2);
   }
@@ -776,19 +783,9 @@ ffi::Error backward_impl(ffi::Buffer<ffi::F32> weights, ffi::Buffer<ffi::F32> st
   const float* g = dy.typed_data();
   float* out = du->typed_data();
   Handover ho(z);
-  Pool& p = pool();
-  if (p.size() >= 2 && steps > 1 && !solo()) {
-    auto part = [&](int i) {
-      if (i == 0)
-        backward_seq(z, w, records, steps, c1_0, c2_0, g, out, ho, true);
-      else
-        backward_recurrent(z, w, steps, ho);
-    };
-    if (p.run(2, part)) {
-      after_two_threads();
-      return ffi::Error::Success();
-    }
-  }
+  if (steps > 1 && run_pair([&] { backward_seq(z, w, records, steps, c1_0, c2_0, g, out, ho, true); },
+                            [&] { backward_recurrent(z, w, steps, ho); }))
+    return ffi::Error::Success();
   backward_seq(z, w, records, steps, c1_0, c2_0, g, out, ho, false);
   return ffi::Error::Success();
 }
