@@ -169,6 +169,21 @@ def test_dpmpb_native_0_turns_them_off(monkeypatch, reload_native):
 
 
 @needs_native
+@pytest.mark.parametrize("off", [False, True], ids=["unpacked weights", "kernels off"])
+def test_a_native_plan_without_what_it_needs_says_what_to_pass(syn_model, monkeypatch, reload_native, off):
+    ctrl = _controller(syn_model)
+    spec, layout = ctrl._call.args[0], syn_model.layout
+    assert spec.native
+    fp = control.prepare(syn_model.params, layout, native=off)
+    if off:
+        monkeypatch.setenv("DPMPB_NATIVE", "0")
+        native._library.cache_clear()
+    state, u = network.zero_state(layout), jnp.zeros((spec.horizon, layout.u_dim))
+    with pytest.raises(ValueError, match=r"MpcSpec\(native=True\).*prepare\(params, layout, native="):
+        control.stm_plan(fp, spec, ctrl.objective, state, jnp.zeros(layout.s_dim), syn_model.p, u, u[0], ctrl.refs(), 0)
+
+
+@needs_native
 def test_a_vmapped_plan_equals_its_items(syn_model):
     # stm_plan is usable inside other compiled code, vmap included: the kernels then run once per item.
     ctrl = _controller(syn_model)

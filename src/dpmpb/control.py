@@ -276,6 +276,12 @@ def stm_plan(
     lay = spec.layout
     lo, hi, gammas = jnp.asarray(spec.lo), jnp.asarray(spec.hi), jnp.asarray(spec.gammas)
     st = _start(fp, lay, state, s_t, p)
+    if spec.native and ("packed" not in fp or not dpmpb.native.available()):
+        why = "the native kernels are not available here" if "packed" in fp else "`fp` lacks the packed weights"
+        raise ValueError(
+            f"stm_plan: MpcSpec(native=True), but {why}: pass native=dpmpb.native.available() to both MpcSpec and "
+            "prepare(params, layout, native=...)"
+        )
     if spec.native:
         size = dpmpb.native.sizes(lay.u_dim, fp["wo"].shape[1], lay.units)
         start = jnp.concatenate([st.base0, st.base1, *state])
