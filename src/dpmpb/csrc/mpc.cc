@@ -6,7 +6,8 @@
 // blocked AVX2 products with the bias and activation applied on the rows just written, weights used in place.
 // Two threads share the work: several candidates are split between them (each runs its rows through every step, so
 // they meet once per call); one sequence (the backward pass) or a few candidates give the second thread the LSTMs'
-// recurrent products, which are off the critical path (see Relay).
+// recurrent products, which are off the critical path (see Relay), and in the backward pass half of one product on
+// it (see Handover).
 //
 // Weights: one float32 vector, packed by dpmpb/native.py `pack` in the order of `Net` below.
 // Start: [base0 (e1) | base1 (e1) | h1 (l1) | c1 (l1) | h2 (l2) | c2 (l2)]: the first layer's pre-activation without
@@ -686,11 +687,17 @@ void cell_backward(int64_t l, const float* gt, const float* c_prev, const float*
 }
 
 // What the recurrent products of a backward pass exchange: each LSTM's d gates at step j and d h_prev from them
-// (needed at step j - 1), and, with two threads, their relay.
+// (needed at step j - 1), and, with two threads, their relay. With two threads the second also computes the last
+// rows of d a2 = d gates1 W_x^T (the first LSTM's input product, on the critical path) while the first computes the
+// others: the first thread otherwise streams 0.9 MB of the light preset's 1.4 MB of weights a step, the second
+// 0.5 MB (measured: the backward pass 0.209 -> 0.191 ms; the same arithmetic, row by row).
 struct Handover {
-  explicit Handover(const Sizes& z) : dg1(4 * z.l1), dg2(4 * z.l2), dh1(z.l1), dh2(z.l2) {}
-  std::vector<float> dg1, dg2, dh1, dh2;
+  explicit Handover(const Sizes& z)
+      : dg1(4 * z.l1), dg2(4 * z.l2), dh1(z.l1), dh2(z.l2), da2(z.e3), split(z.e3 / 8 * 4) {}
+  std::vector<float> dg1, dg2, dh1, dh2, da2;
+  const int64_t split;  // the first thread's rows of d a2 (a multiple of 4, gemv_t's block)
   Relay relay;
+  alignas(64) Count da2_done;  // steps whose rows [split, e3) of d a2 the second thread has computed
 };
 
 // d h_prev = d gates W_h^T: the LSTM matrix's rows after its first Kx (the recurrent input's).
@@ -699,9 +706,9 @@ inline void recurrent_t(const Mat& m, int64_t Kx, const float* dg, float* dh) {
 }
 
 // One candidate's d(loss)/d(u_seq) `out` (N, U) from its records, given d(loss)/d(outputs) `dy` (N, NY). Two
-// threads: `two`, and backward_recurrent on the other thread computes the recurrent products (post n at step j:
-// n = 2 (N - 1 - j) + 1 for the second LSTM's gates, + 2 for the first's). Step 0 skips what only feeds the initial
-// state and the observed input.
+// threads: `two`, and backward_recurrent on the other thread computes the recurrent products and part of d a2 (post n
+// at step j: n = 2 (N - 1 - j) + 1 for the second LSTM's gates, + 2 for the first's). Step 0 skips what only feeds
+// the initial state and the observed input.
 void backward_seq(const Sizes& z, const Net& w, const float* records, int64_t steps, const float* c1_0,
                   const float* c2_0, const float* dy, float* out, Handover& ho, bool two) {
   const Rec R = record(z);
@@ -709,7 +716,8 @@ void backward_seq(const Sizes& z, const Net& w, const float* records, int64_t st
   // carried from step j + 1: cell states, fed-back outputs (and ho's d h_prev)
   std::vector<float> dc1 = buf(z.l1), dc2 = buf(z.l2), dfb = buf(z.NY);
   std::vector<float> gy = buf(z.NY), g3 = buf(z.d3), g2 = buf(z.d2), g1 = buf(z.d1), gh2 = buf(z.l2),
-                     gh1 = buf(z.l1), t1 = buf(z.e3), ga1 = buf(z.e2), ga0 = buf(z.e1), t0 = buf(z.U + z.NY);
+                     gh1 = buf(z.l1), ga1 = buf(z.e2), ga0 = buf(z.e1), t0 = buf(z.U + z.NY);
+  float* t1 = ho.da2.data();
   float *dg1 = ho.dg1.data(), *dg2 = ho.dg2.data(), *dh1 = ho.dh1.data(), *dh2 = ho.dh2.data();
   // y = g @ W.T (+ add) (* (1 - act^2))
   auto back = [](const Mat& m, const float* g, float* yv, const float* add, const float* act) {
@@ -739,9 +747,14 @@ void backward_seq(const Sizes& z, const Net& w, const float* records, int64_t st
     cell_backward(z.l1, q + R.gt1, c1p, q + R.tc1, gh1.data(), dc1.data(), dg1);
     if (j > 0 && two) ho.relay.post(n + 2);
     else if (j > 0) recurrent_t(w.lw1, z.e3, dg1, dh1);
-    gemv_t(z.e3, w.lw1.N, w.lw1.rows, dg1, t1.data());  // d a2
+    if (j > 0 && two) {  // d a2: the other thread computes its rows from `split`
+      gemv_t(ho.split, w.lw1.N, w.lw1.rows, dg1, t1);
+      ho.da2_done.wait_until([n](int32_t v) { return v >= n / 2 + 1; }, n >= 2);  // contention: see Relay
+    } else {
+      gemv_t(z.e3, w.lw1.N, w.lw1.rows, dg1, t1);
+    }
     for (int64_t i = 0; i < z.e3; ++i) t1[i] *= 1.0f - q[R.a2 + i] * q[R.a2 + i];
-    back(w.w2, t1.data(), ga1.data(), nullptr, q + R.a1);
+    back(w.w2, t1, ga1.data(), nullptr, q + R.a1);
     back(w.w1, ga1.data(), ga0.data(), nullptr, q + R.a0);
     if (j > 0) {
       back(w.w0, ga0.data(), t0.data(), nullptr, nullptr);  // [d u | d y_prev]
@@ -760,6 +773,9 @@ void backward_recurrent(const Sizes& z, const Net& w, int64_t steps, Handover& h
     recurrent_t(w.lw2, z.l1, ho.dg2.data(), ho.dh2.data());
     ho.relay.finish(n + 1);
     ho.relay.await_input(n + 2);
+    const int64_t k = ho.split, K = z.e3 - k;  // first the rows of d a2 the first thread waits for
+    gemv_t(K, w.lw1.N, w.lw1.rows + k * w.lw1.N, ho.dg1.data(), ho.da2.data() + k);
+    ho.da2_done.set(static_cast<int32_t>(n / 2 + 1));
     recurrent_t(w.lw1, z.e3, ho.dg1.data(), ho.dh1.data());
     ho.relay.finish(n + 2);
   }
