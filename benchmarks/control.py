@@ -8,6 +8,12 @@ zero, `N_burn` = 0, normalisation the identity, controls clipped to [-1, 1], war
 A step is one `Controller.step` call as a user makes it (conversions included), after compilation; the figure is
 the median over `--steps` steps. The reference, `../shared/bench/torch_reference.py` (best of 1 and 2 threads), is
 run in the same invocation so that the ratio compares the two under the same machine load.
+
+    python benchmarks/control.py --preset light --period-ms 10   # steps paced at 100 Hz, as a control loop runs
+
+`--period-ms P` starts a step every P ms and sleeps in between, as a loop at a fixed rate does (the reference still
+runs back to back): after the idle time a step finds colder caches and sleeping threads, and takes longer
+(`benchmarks/README.md`).
 """
 
 from __future__ import annotations
@@ -68,8 +74,11 @@ def build(preset: str, seed: int = 0):
     return Controller(model), np.zeros(cfg.s_dim, np.float32)
 
 
-def time_ours(preset: str, steps: int) -> tuple[float, float, float]:
-    """(median ms per control step, mean epochs computed per step, seconds of the first step: compilation)."""
+def time_ours(preset: str, steps: int, period_ms: float = 0.0) -> tuple[float, float, float]:
+    """(median ms per control step, mean epochs computed per step, seconds of the first step: compilation).
+
+    `period_ms` > 0: a step starts every `period_ms` (sleeping in between); 0: back to back.
+    """
     import numpy as np
 
     ctrl, s = build(preset)
@@ -79,7 +88,11 @@ def time_ours(preset: str, steps: int) -> tuple[float, float, float]:
     for _ in range(4):  # settle
         ctrl.step(None, s)
     times, epochs = [], []
+    due = time.perf_counter()
     for _ in range(steps):
+        if period_ms > 0:
+            due += period_ms / 1e3
+            time.sleep(max(0.0, due - time.perf_counter()))
         start = time.perf_counter()
         out = ctrl.step(None, s)
         times.append(time.perf_counter() - start)
@@ -105,10 +118,13 @@ def main() -> None:
     ap.add_argument("--preset", choices=list(PRESETS), default="light")
     ap.add_argument("--steps", type=int, default=200, help="timed control steps (at least 100 for the record)")
     ap.add_argument("--no-torch", action="store_true", help="skip the PyTorch reference")
+    ap.add_argument("--period-ms", type=float, default=0.0, help="start a step every this many ms (0: back to back)")
     args = ap.parse_args()
+    if args.period_ms < 0:
+        ap.error(f"--period-ms must be 0 (back to back) or a positive period in ms, not {args.period_ms}")
     from dpmpb import native
 
-    ms, epochs, compile_s = time_ours(args.preset, args.steps)
+    ms, epochs, compile_s = time_ours(args.preset, args.steps, args.period_ms)
     torch_ms = None if args.no_torch else time_torch(args.preset, max(100, args.steps // 2))
     row = {
         "preset": args.preset,
@@ -122,6 +138,8 @@ def main() -> None:
         "contended": native.contended(),  # times the kernels fell back to one thread for 200 ms (a busy CPU)
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
+    if args.period_ms > 0:
+        row["period_ms"] = args.period_ms
     print(json.dumps(row))
 
 
