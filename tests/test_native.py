@@ -14,8 +14,11 @@ import numpy as np
 import pytest
 
 from dpmpb import control, native, network, synthetic
-from dpmpb.control import Controller
+from dpmpb.config import ObjectiveTerm
+from dpmpb.control import Controller, MpcSpec
+from dpmpb.data import Normalizer
 from dpmpb.model import make_layout
+from dpmpb.objectives import objective_from_terms
 
 SUPPORTED = sys.platform == "linux" and platform.machine() == "x86_64" and shutil.which("g++") is not None
 needs_native = pytest.mark.skipif(not SUPPORTED, reason="the native kernels build on Linux x86-64 with g++")
@@ -115,6 +118,55 @@ def test_on_one_thread_they_compute_the_same(tmp_path):
     )  # fmt: skip
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
     assert "6 passed" in done.stdout
+
+
+def _plans(native):
+    """A compiled STM optimisation `(s_t, u_init) -> Plan` on random weights: 6 candidates a forward pass (split between
+    every thread), then the backward pass of the best one (two threads), 4 epochs, all inside one call."""
+    cfg = synthetic.config(model={"units": LAYOUTS["panels"][0]["units"]})
+    layout = make_layout(cfg, ["q", "dq"])
+    params = network.init_params(jax.random.PRNGKey(5), layout)
+    norm = Normalizer(np.zeros(6, np.float32), np.ones(6, np.float32))
+    terms = [ObjectiveTerm(term="target", signal="q", ref=[0.4, -0.3]), ObjectiveTerm(term="smooth", signal="tau")]
+    objective = objective_from_terms(terms, cfg, ["q", "dq"], norm, 6)
+    spec = MpcSpec(layout, 6, 6, 4, 1.0, False, (-1.0, -1.0), (1.0, 1.0), native=native)
+    fp, state, refs = control.prepare(params, layout, native=native), network.zero_state(layout), objective.refs()
+    p, u_prev = jnp.array([0.2, -0.1]), jnp.zeros(2)
+    return jax.jit(lambda s_t, u0: control.stm_plan(fp, spec, objective, state, s_t, p, u0, u_prev, refs, 0))
+
+
+@needs_native
+def test_many_control_steps_in_a_row_compute_the_same():
+    """What a controller does, many times: in every epoch a batched forward (the candidates split between every
+    thread) right after the single-sequence backward (two threads). With more than two threads, the workers that sit
+    out a two-thread pass must not run part of the next pass twice, nor let the caller return before the others
+    have finished; the JAX path gives the reference."""
+    rng = np.random.default_rng(0)
+    problems = [(rng.normal(size=4), rng.uniform(-0.5, 0.5, (6, 2))) for _ in range(60)]
+    jax_plan, native_plan = _plans(False), _plans(True)
+    expected = [jax_plan(s, u) for s, u in problems]
+    assert sum(int(e.epochs) for e in expected) > 3 * len(problems)  # real epochs, not an early stop
+    for (s, u), want in zip(problems, expected, strict=True):
+        got = native_plan(s, u)
+        np.testing.assert_allclose(got.u_seq, want.u_seq, atol=2e-5)
+        np.testing.assert_allclose(got.losses, want.losses, rtol=2e-5, atol=1e-6)
+
+
+@needs_native
+@pytest.mark.parametrize("n_threads", [3, 4])
+def test_on_three_and_four_threads_they_compute_the_same(tmp_path, n_threads):
+    """DPMPB_THREADS=3 and 4 (read once per process, so in a child; more threads than this machine's cores is fine for
+    correctness): the control steps in a row above, and the kernels against the JAX passes."""
+    env = {**os.environ, "DPMPB_THREADS": str(n_threads)}
+    check = f"import dpmpb.native as n; assert n.threads() == {n_threads}, n.threads()"
+    subprocess.run([sys.executable, "-c", check], env=env, check=True)
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__, "-k",
+         "many_control_steps_in_a_row or (compute_what_the_jax_passes_compute and panels)"],
+        env=env, capture_output=True, text=True, cwd=tmp_path, timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
+    assert "7 passed" in done.stdout
 
 
 @needs_native

@@ -13,8 +13,9 @@ possible (no compiler, not Linux/x86-64, a GPU backend) `available()` says so on
 its JAX path, which computes the same thing. Environment:
 
 - `DPMPB_NATIVE=0`: never use the native code (the JAX path);
-- `DPMPB_THREADS=N`: threads for the passes (default 2, at most the CPU count). Where other work keeps the CPU busy,
-  two threads wait for each other; the kernels notice and run on one for a while (`contended()` counts it).
+- `DPMPB_THREADS=N`: threads for the passes (default 2 where the CPU has two; N is taken as given, up to 64, even
+  beyond the cores, which only makes it slower). Where other work keeps the CPU busy, two threads wait for each
+  other; the kernels notice and run on one for a while (`contended()` counts it).
 """
 
 from __future__ import annotations

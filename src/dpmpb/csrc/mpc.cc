@@ -418,6 +418,12 @@ class Count {
 // A few persistent workers that spin a while after each task (a control step's next call comes within
 // microseconds) and then sleep. One caller at a time; a concurrent caller runs its work alone, and so does a forked
 // child (it has no workers). The workers live as long as the process.
+//
+// A task is published as one atomic word, (generation << 16) | n: a worker reads once which task it is and how many
+// threads take part, so it never mixes one task's generation with another's thread count. Only the n - 1 workers
+// with index < n read the task and count down `pending_`; the caller returns once all of them have, so it cannot
+// publish the next task while one of them still reads this one. A worker that slept through a task it was not part
+// of simply sees a later word.
 std::atomic<bool> forked{false};
 
 class Pool {
@@ -433,12 +439,12 @@ class Pool {
     if (forked.load()) return false;
     std::unique_lock<std::mutex> busy(busy_, std::try_to_lock);
     if (!busy.owns_lock()) return false;
-    task_ = &task;
-    active_ = n;
+    task_.store(&task, std::memory_order_relaxed);
     pending_.set(n - 1);
     {
       std::lock_guard<std::mutex> lk(m_);
-      gen_.fetch_add(1, std::memory_order_release);
+      generation_ += 1;
+      word_.store(generation_ << kCountBits | static_cast<uint64_t>(n), std::memory_order_release);
     }
     cv_.notify_all();
     task(0);
@@ -447,21 +453,23 @@ class Pool {
   }
 
  private:
+  static constexpr int kCountBits = 16;
   void loop(int index) {
-    uint64_t seen = 0;  // the generation before the first task (read when the thread starts, it could miss one)
+    uint64_t seen = 0;  // the word before the first task (a thread that starts late still sees the task it is in)
     for (;;) {
       auto since = std::chrono::steady_clock::now();
       int spins = 0;
-      while (gen_.load(std::memory_order_acquire) == seen) {
+      uint64_t word;
+      while ((word = word_.load(std::memory_order_acquire)) == seen) {
         _mm_pause();
         if (++spins % 256 == 0 && std::chrono::steady_clock::now() - since > std::chrono::milliseconds(1)) {
           std::unique_lock<std::mutex> lk(m_);
-          cv_.wait(lk, [&] { return gen_.load() != seen; });
+          cv_.wait(lk, [&] { return word_.load(std::memory_order_acquire) != seen; });
         }
       }
-      seen = gen_.load(std::memory_order_acquire);
-      if (index < active_) {
-        (*task_)(index);
+      seen = word;
+      if (index < static_cast<int>(word & ((uint64_t{1} << kCountBits) - 1))) {
+        (*task_.load(std::memory_order_relaxed))(index);
         pending_.add(-1);
       }
     }
@@ -470,18 +478,17 @@ class Pool {
   std::vector<std::thread> threads_;
   std::mutex m_, busy_;
   std::condition_variable cv_;
-  std::atomic<uint64_t> gen_{0};
+  uint64_t generation_ = 0;        // the caller's count of tasks (under busy_)
+  std::atomic<uint64_t> word_{0};  // the current task: (generation << kCountBits) | threads taking part
   Count pending_;
-  const std::function<void(int)>* task_ = nullptr;
-  int active_ = 0;
+  std::atomic<const std::function<void(int)>*> task_{nullptr};
 };
 
+// DPMPB_THREADS as given (1 to 64: more threads than cores run correctly, only slower), else 2 if the CPU has them.
 int thread_count() {
-  const char* env = std::getenv("DPMPB_THREADS");
-  int n = env ? std::atoi(env) : 2;
+  if (const char* env = std::getenv("DPMPB_THREADS")) return std::min(std::max(std::atoi(env), 1), 64);
   int hw = static_cast<int>(std::thread::hardware_concurrency());
-  if (hw > 0 && n > hw) n = hw;
-  return n < 1 ? 1 : n;
+  return hw == 1 ? 1 : 2;
 }
 
 Pool& pool() {  // never destroyed: its threads end with the process
