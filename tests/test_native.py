@@ -179,6 +179,54 @@ def test_the_build_is_cached_and_leaves_no_partial_file(tmp_path, monkeypatch):
     assert native._build() == first and first.stat().st_mtime_ns == mtime  # not built again
 
 
+def _fake_compiler(tmp_path, body):
+    """An executable script standing in for the C++ compiler; it appends a line to `calls` every time it runs."""
+    path = tmp_path / "fake-cxx"
+    path.write_text(f"#!/bin/sh\necho run >> {tmp_path / 'calls'}\n{body}\n")
+    path.chmod(0o755)
+    return path
+
+
+def _calls(tmp_path):
+    calls = tmp_path / "calls"
+    return len(calls.read_text().splitlines()) if calls.exists() else 0
+
+
+def test_a_failed_build_is_remembered_with_the_compilers_output(tmp_path, monkeypatch, capfd):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setenv("CXX", str(_fake_compiler(tmp_path, "echo 'mpc.cc:1: error: no AVX here' >&2; exit 1")))
+    with pytest.raises(RuntimeError, match=r"building them failed: exit status 1.*compiler's output is in") as info:
+        native._build()
+    assert "building the controller's native kernels" in capfd.readouterr().err  # said before the wait, on stderr
+    (marker,) = (tmp_path / "cache" / "dpmpb" / "native").glob("*.failed")
+    assert "no AVX here" in marker.read_text() and str(marker) in str(info.value)
+    assert "DPMPB_NATIVE_REBUILD=1" in str(info.value)
+    # A new process (here: a new call) does not run the compiler again, and says where to read why.
+    with pytest.raises(RuntimeError, match=r"an earlier build of them failed.*" + str(marker)):
+        native._build()
+    assert _calls(tmp_path) == 1
+    monkeypatch.setenv("DPMPB_NATIVE_REBUILD", "1")  # asked to: it tries again
+    with pytest.raises(RuntimeError, match="building them failed"):
+        native._build()
+    assert _calls(tmp_path) == 2
+
+
+def test_a_compiler_that_hangs_is_stopped_and_remembered(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setenv("CXX", str(_fake_compiler(tmp_path, "exec sleep 60")))
+    monkeypatch.setenv("DPMPB_BUILD_TIMEOUT", "1")
+    start = time.monotonic()
+    with pytest.raises(RuntimeError, match=r"did not finish within 1 s \(DPMPB_BUILD_TIMEOUT\)"):
+        native._build()
+    assert time.monotonic() - start < 30
+    (marker,) = (tmp_path / "cache" / "dpmpb" / "native").glob("*.failed")
+    assert "did not finish within 1 s" in marker.read_text()
+    assert [p.name for p in marker.parent.iterdir()] == [marker.name]  # no partial library left
+    with pytest.raises(RuntimeError, match="an earlier build of them failed"):
+        native._build()
+    assert _calls(tmp_path) == 1
+
+
 @pytest.fixture
 def reload_native():
     """Forget the loaded library before and after (the next caller loads it again from the cache)."""

@@ -8,11 +8,16 @@ which are off the critical path). They run inside the compiled optimisation like
 one call; under `jax.vmap` they run once per item.
 
 The source is compiled once per machine with the system's C++ compiler (`g++` or `$CXX`) into the user's cache
-(`$XDG_CACHE_HOME/dpmpb/native`, by a temporary file and a rename) and loaded from there afterwards. Where that is not
-possible (no compiler, not Linux/x86-64, a GPU backend) `available()` says so once in the log and the controller uses
-its JAX path, which computes the same thing. Environment:
+(`$XDG_CACHE_HOME/dpmpb/native`, by a temporary file and a rename) and loaded from there afterwards; the build (about
+15 s) says so on stderr. A build that fails or runs past `DPMPB_BUILD_TIMEOUT` leaves a marker beside where the library
+would be (`mpc-<key>.failed`, with the compiler's command and output), so that later processes do not try again; the
+key covers the source, the compiler (its path, size and time), the flags, jax and the CPU, so a changed one does try.
+Where the kernels cannot run (no compiler, a failed build, not Linux/x86-64, a GPU backend) `available()` warns once
+and the controller uses its JAX path, which computes the same thing. Environment:
 
 - `DPMPB_NATIVE=0`: never use the native code (the JAX path);
+- `DPMPB_NATIVE_REBUILD=1`: build again even where a marker says an earlier build failed;
+- `DPMPB_BUILD_TIMEOUT=S`: seconds the compiler may take (default 300);
 - `DPMPB_THREADS=N`: threads for the passes (default 2 where the CPU has two; N is taken as given, up to 64, even
   beyond the cores, which only makes it slower). Where other work keeps the CPU busy, two threads wait for each
   other; the kernels notice and run on one for a while (`contended()` counts it).
@@ -35,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dpmpb.fileio import atomic_path, cache_dir
+from dpmpb.fileio import atomic_path, atomic_write_text, cache_dir
 
 log = logging.getLogger(__name__)
 
@@ -56,24 +61,69 @@ def _cpu() -> bytes:
     return "\n".join(sorted({ln for ln in lines if ln.startswith(("model name", "flags"))})).encode()
 
 
+BUILD_TIMEOUT = 300.0
+"""Seconds the compiler may take by default (`DPMPB_BUILD_TIMEOUT`); a build takes about 15 s."""
+
+
+def _identity(cxx: str) -> bytes:
+    """The compiler as the cache key sees it: its resolved path, size and modification time (a new one is rebuilt)."""
+    path = shutil.which(cxx) or cxx
+    try:
+        st = os.stat(path)
+    except OSError:
+        return path.encode()
+    return f"{os.path.realpath(path)}:{st.st_size}:{st.st_mtime_ns}".encode()
+
+
+def _timeout() -> float:
+    raw = os.environ.get("DPMPB_BUILD_TIMEOUT")
+    try:
+        return float(raw) if raw else BUILD_TIMEOUT
+    except ValueError:
+        log.warning("DPMPB_BUILD_TIMEOUT=%r is not a number of seconds: using %g", raw, BUILD_TIMEOUT)
+        return BUILD_TIMEOUT
+
+
 def _build() -> Path:
-    """The compiled library for this source, compiler and jaxlib, building it if the cache lacks it."""
+    """The compiled library for this source, compiler and jaxlib, building it if the cache lacks it.
+
+    Raises `RuntimeError` (saying why, where the compiler's output is kept and how to retry) if the build fails, runs
+    past the timeout, or failed in an earlier process (its marker is there).
+    """
     cxx = _compiler()
     if cxx is None:
-        raise RuntimeError("no C++ compiler (g++, or set CXX)")
+        raise RuntimeError("no C++ compiler (install g++, or set CXX)")
     include = jax.ffi.include_dir()
     key = hashlib.sha256()
-    for part in (SOURCE.read_bytes(), cxx.encode(), " ".join(FLAGS).encode(), jax.__version__.encode(), _cpu()):
+    for part in (SOURCE.read_bytes(), _identity(cxx), " ".join(FLAGS).encode(), jax.__version__.encode(), _cpu()):
         key.update(part)
     target = cache_dir("native") / f"mpc-{key.hexdigest()[:16]}.so"
+    failed = target.with_suffix(".failed")
+    retry = f"delete {failed} or set DPMPB_NATIVE_REBUILD=1 to try again"
     if target.exists():
         return target
+    if failed.exists() and os.environ.get("DPMPB_NATIVE_REBUILD") != "1":
+        raise RuntimeError(f"an earlier build of them failed; the compiler's output is in {failed} ({retry})")
+    timeout = _timeout()
     with atomic_path(target) as tmp:
         cmd = [cxx, *FLAGS, "-isystem", include, str(SOURCE), "-o", str(tmp)]
-        log.info("building the controller's native kernels (once per machine, about 15 s): %s", " ".join(cmd))
-        done = subprocess.run(cmd, capture_output=True, text=True)
-        if done.returncode != 0:
-            raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr[-2000:]}")
+        print(
+            f"dpmpb: building the controller's native kernels, once for this machine (about 15 s): {target}",
+            file=sys.stderr,
+            flush=True,
+        )
+        try:
+            done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+            why, output = (None, "") if done.returncode == 0 else (f"exit status {done.returncode}", done.stderr)
+        except subprocess.TimeoutExpired as err:
+            why = f"the compiler did not finish within {timeout:g} s (DPMPB_BUILD_TIMEOUT)"
+            output = err.stderr.decode(errors="replace") if isinstance(err.stderr, bytes) else err.stderr or ""
+        except OSError as err:
+            why, output = f"the compiler could not be run ({err})", ""
+        if why is not None:
+            atomic_write_text(failed, f"{' '.join(cmd)}\n{why}\n\n{output}")
+            raise RuntimeError(f"building them failed: {why}; the compiler's output is in {failed} ({retry})")
+    failed.unlink(missing_ok=True)
     return target
 
 
@@ -95,7 +145,7 @@ def _library() -> ctypes.CDLL | None:
                 jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, name)), platform="cpu")
                 _registered.add(name)
     except Exception as exc:  # any failure leaves the JAX path, which computes the same thing
-        log.warning("native controller kernels unavailable (%s): using the JAX path", exc)
+        log.warning("native controller kernels unavailable: %s; using the JAX path (same results, slower)", exc)
         return None
     lib.dpmpb_mpc_record_size.restype = ctypes.c_int64
     lib.dpmpb_mpc_record_size.argtypes = [ctypes.POINTER(ctypes.c_int64)]
