@@ -34,7 +34,8 @@ LAYOUTS = {
 @needs_native
 def test_the_kernels_build_and_load_here():
     assert native.available()
-    assert native.threads() >= 1
+    default = 2 if (os.cpu_count() or 1) > 1 else 1
+    assert native.threads() == int(os.environ.get("DPMPB_THREADS", default))
 
 
 def _passes(layout_name, batch, steps):
