@@ -4,7 +4,8 @@ import pytest
 from dpmpb import pbspace, synthetic
 from dpmpb.data import Dataset, load_dataset, write_episode
 from dpmpb.online import fit_pb
-from dpmpb.trainer import split_validation, train, window_index
+from dpmpb.trainer import split_validation, train
+from dpmpb.windows import window_index
 
 
 def test_training_beats_no_change_on_held_out_episodes(syn_model):

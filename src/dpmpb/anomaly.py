@@ -10,8 +10,8 @@ adds contact noise), so besides the pooled calibration of the paper there is one
 a stream is scored with the calibration of the class its PB is nearest to, or the pooled one for a class without
 calibration episodes.
 
-By default the detector is calibrated on episodes the weights were not fitted to (the validation split), each with
-a `p` fitted to it: errors on training windows underestimate what the robot will see.
+Training calibrates it (`trainer.calibrate_anomaly`) on episodes the weights were not fitted to (the validation
+split), each with a `p` fitted to it: errors on training windows underestimate what the robot will see.
 The first `n_burn` steps of a stream warm the LSTM state and are not scored.
 """
 
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dpmpb.config import AnomalyConfig
-from dpmpb.data import Dataset, Episode
+from dpmpb.data import Episode
 from dpmpb.errors import DpmpbError, ModelFileError
 from dpmpb.model import Model
 
@@ -173,25 +173,6 @@ class AnomalyDetector:
                 continue  # too few steps of this class for its own calibration: it uses the pooled one
             calibrations[name] = {g: Group.fit(err, cols, cfg) for g, cols in groups.items()}
         return cls(model, calibrations)
-
-    @classmethod
-    def calibrate_default(cls, model: Model, dataset: Dataset) -> tuple[AnomalyDetector, str]:
-        """The default calibration; returns (detector, what it was calibrated on).
-
-        On `dataset`'s validation episodes, each with a p fitted to it (W frozen); without validation episodes, on the
-        training episodes with their own p_k.
-        """
-        from dpmpb.online import fit_pb
-
-        val = set(model.report.get("validation_episodes", []))
-        held_out = [e for e in dataset.episodes if e.name in val]
-        if held_out:
-            pbs = [fit_pb(model, Dataset([e]))[0] for e in held_out]
-            return cls.calibrate(model, held_out, pbs), f"{len(held_out)} validation episodes, each with a fitted p"
-        by_name = dict(zip(model.episodes, model.pb, strict=True))
-        train = [e for e in dataset.episodes if e.name in by_name]
-        detector = cls.calibrate(model, train, [by_name[e.name] for e in train])
-        return detector, f"{len(train)} training episodes with their own p_k (no validation split: optimistic)"
 
     # -- storage in the model file ---------------------------------------------------------------------------
     def store(self) -> None:

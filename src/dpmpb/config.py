@@ -24,6 +24,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from dpmpb.errors import ConfigError
+from dpmpb.fileio import atomic_write_text
 
 PositiveInt = Annotated[int, Field(gt=0)]
 NonNegativeInt = Annotated[int, Field(ge=0)]
@@ -494,6 +495,4 @@ def load_config(path: str | Path) -> Config:
 
 def save_config(config: Config, path: str | Path) -> None:
     """Write the config as YAML (atomically)."""
-    from dpmpb.fileio import atomic_write_text
-
     atomic_write_text(Path(path), config.to_yaml())

@@ -7,7 +7,7 @@ In memory an episode is `x` of shape `(T, S + U)`: the state signals then the co
 
 An episode may carry a `disturbed` column (0 or 1): 1 marks a row whose observation was moved by something the model
 cannot see and so cannot predict (a push on the robot, a collision, a person's hand). Training and PB fitting leave
-out every window that would have to predict such a row (`trainer.window_index`); a window whose observed burn-in
+out every window that would have to predict such a row (`windows.window_index`); a window whose observed burn-in
 contains it is kept, so the model still learns what follows a disturbance. Anomaly calibration leaves out the
 errors of such a row and of the n_burn rows after it.
 """

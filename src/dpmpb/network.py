@@ -4,10 +4,14 @@ Layers `[N_in, e1, e2, e3, l1, l2, d1, d2, d3, N_out]`: three tanh FC layers, tw
 linear output. `N_in = S + U + P`. The output is the kept signals' dimensions of `x[t+1]` (all of `s` for STM, `s` and
 `u` for CTM, or what structure selection kept), or a mean and a variance for each of them (mean-variance variant).
 
-Expansion convention (one function for trainer, PB updater, controller and simulator): a sequence of `n_burn`
-observed steps warms the LSTM state, then the expansion steps feed the predicted state back as the next input while
-`u` comes from the given sequence (data in training, candidates in control). With `feed_controls`, predicted
-controls are fed back too (a CTM rolling out its own policy). Everything is in normalised units.
+Expansion convention: a sequence of `n_burn` observed steps warms the LSTM state, then the expansion steps feed the
+predicted state back as the next input while `u` comes from the given sequence (data in training, candidates in
+control). With `feed_controls`, predicted controls are fed back too (a CTM rolling out its own policy). Everything is
+in normalised units. `expand` is the one implementation that the trainer, PB fitting and the Online PB Updater (through
+`losses.window_loss`, and the updater's own rollout), the simulator and the anomaly detector (`Model.simulate`,
+`Model.one_step`) run. The STM controller follows the same convention (`n_burn = 0` from the observed state) with its
+own forward and backward passes, arranged for a batch of candidates (`control._forward`, `control._backward`, and on a
+CPU the native kernels); `tests/test_control.py` checks them against `jax.grad` through `expand`.
 
 Parameters are a plain dict, so they map one-to-one onto safetensors names (`enc/0/w`, `lstm1/b`, ...)::
 

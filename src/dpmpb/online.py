@@ -17,6 +17,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -24,12 +25,12 @@ import numpy as np
 import optax
 
 from dpmpb.config import OnlineConfig
-from dpmpb.data import Dataset, Episode
-from dpmpb.errors import ConfigError
+from dpmpb.data import Dataset, Episode, read_table, write_table
+from dpmpb.errors import ConfigError, DataError
 from dpmpb.losses import batch_loss
 from dpmpb.model import Model
 from dpmpb.network import Layout, Params, expand
-from dpmpb.trainer import dataset_windows, gather, window_index
+from dpmpb.windows import dataset_windows, gather, window_index
 
 FIT_BATCH = 512
 
@@ -278,7 +279,7 @@ class OnlinePBUpdater:
     def window_starts(self) -> np.ndarray:
         """Buffer rows where an update may start a window.
 
-        Inside the valid (newest `count`) rows, and not predicting a row marked disturbed (`trainer.window_index`).
+        Inside the valid (newest `count`) rows, and not predicting a row marked disturbed (`windows.window_index`).
         """
         low = self._spec.n_max - self.count
         rows = window_index(np.array([self.count]), self._spec.width, 1, [self._marks[low:]], self._spec.n_burn)
@@ -302,8 +303,6 @@ def steps_to_recognize(classes: list[str], target: str, since: int = 0) -> int |
 # -- trajectories on disk ----------------------------------------------------------------------------------
 def write_trajectory(path, results: list[UpdateResult]) -> None:
     """The PB trajectory as CSV: step, pb_0 .. pb_{P-1}, class, distance, loss (empty before updates start)."""
-    from dpmpb.data import write_table
-
     pb = np.stack([r.p for r in results])
     columns: dict[str, np.ndarray] = {"step": np.asarray([r.step for r in results])}
     columns.update({f"pb_{i}": pb[:, i] for i in range(pb.shape[1])})
@@ -315,11 +314,6 @@ def write_trajectory(path, results: list[UpdateResult]) -> None:
 
 def read_trajectory(path, pb_dim: int) -> np.ndarray:
     """The PB columns `(T, P)` of a trajectory CSV written by `write_trajectory` (e.g. `dpmpb adapt -o`)."""
-    from pathlib import Path
-
-    from dpmpb.data import read_table
-    from dpmpb.errors import DataError
-
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: trajectory file not found")

@@ -27,13 +27,16 @@ import numpy as np
 import optax
 
 from dpmpb import network, pbspace
+from dpmpb.anomaly import AnomalyDetector
 from dpmpb.config import Config
 from dpmpb.data import Dataset, Normalizer
 from dpmpb.errors import DpmpbError
 from dpmpb.losses import batch_loss
 from dpmpb.model import Model, make_layout
 from dpmpb.network import Layout, Params
+from dpmpb.online import fit_pb
 from dpmpb.progress import Reporter
+from dpmpb.windows import dataset_windows, gather, window_index
 
 MAX_EVAL_WINDOWS = 2048
 PB_LR_FACTOR = 10.0
@@ -54,64 +57,6 @@ def split_validation(dataset: Dataset, fraction: float, seed: int) -> tuple[list
         train_idx += [i for i in members if i not in chosen]
         val_idx += sorted(chosen)
     return sorted(train_idx), sorted(val_idx)
-
-
-def pack(dataset: Dataset, normalizer: Normalizer) -> tuple[np.ndarray, np.ndarray]:
-    """(normalised episodes padded to one length `(K, T_max, S + U)`, lengths `(K,)`)."""
-    lengths = np.asarray([len(e) for e in dataset.episodes])
-    x = np.zeros((len(lengths), lengths.max(), dataset.episodes[0].x.shape[1]), np.float32)
-    for k, e in enumerate(dataset.episodes):
-        x[k, : len(e)] = normalizer.encode(e.x)
-    return x, lengths
-
-
-def window_index(
-    lengths: np.ndarray,
-    width: int,
-    stride: int = 1,
-    disturbed: list[np.ndarray | None] | None = None,
-    n_burn: int = 0,
-) -> np.ndarray:
-    """`(N, 2)` int32 rows (episode, start) of every window of `width` rows.
-
-    `disturbed`: per episode, the rows a disturbance moved (`Episode.disturbed`, or None). A window that would have to
-    predict one of them, rows `n_burn + 1 .. width - 1` of the window (the scored expansion), is left out; one that
-    only observes it, in the burn-in, is kept.
-    """
-    rows = []
-    for k, n in enumerate(lengths):
-        starts = np.arange(0, int(n) - width + 1, stride)
-        flags = None if disturbed is None else disturbed[k]
-        if flags is not None and flags.any():
-            hit = np.concatenate([[0], np.cumsum(flags[: int(n)], dtype=np.int64)])
-            starts = starts[hit[starts + width] == hit[starts + n_burn + 1]]
-        rows += [(k, int(s)) for s in starts]
-    return np.asarray(rows, np.int32).reshape(-1, 2)
-
-
-def dataset_windows(
-    dataset: Dataset, normalizer: Normalizer, config: Config, stride: int = 1
-) -> tuple[np.ndarray, np.ndarray]:
-    """(`pack`'s padded episodes, `window_index` over them) for `config`'s training window, disturbed rows honoured.
-
-    Raises if no window is left.
-    """
-    t = config.train
-    width = t.n_burn + t.n_step + 1
-    x, lengths = pack(dataset, normalizer)
-    flags = [e.disturbed for e in dataset.episodes]
-    index = window_index(lengths, width, stride, flags, 0 if t.burn_loss else t.n_burn)
-    if not len(index):
-        raise DpmpbError(
-            f"no window of {width} rows (n_burn + n_step + 1) is free of rows marked disturbed in "
-            f"{len(dataset.episodes)} episodes; mark fewer rows, record longer episodes or shorten train.n_step"
-        )
-    return x, index
-
-
-def gather(x: jax.Array, index: jax.Array, width: int) -> jax.Array:
-    """Windows `(B, width, D)` of `x` `(K, T, D)` at rows (episode, start) of `index` `(B, 2)`."""
-    return jax.vmap(lambda k, s: jax.lax.dynamic_slice_in_dim(x[k], s, width, axis=0))(index[:, 0], index[:, 1])
 
 
 @dataclass
@@ -373,9 +318,7 @@ def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) ->
         losses=losses,
         report=report,
     )
-    from dpmpb.anomaly import AnomalyDetector
-
-    detector, source = AnomalyDetector.calibrate_default(model, dataset)
+    detector, source = calibrate_anomaly(model, dataset)
     detector.store()
     report["anomaly_calibration"] = source
     reporter.summary(model)
@@ -387,6 +330,24 @@ def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) ->
             "a shorter train.n_step, a smaller network, or more episodes per condition (docs/pb.md)."
         )
     return model
+
+
+def calibrate_anomaly(model: Model, dataset: Dataset) -> tuple[AnomalyDetector, str]:
+    """The Anomaly Detector as training calibrates it; returns (detector, what it was calibrated on).
+
+    On `dataset`'s validation episodes, each with a p fitted to it (W frozen): errors on training windows underestimate
+    what the robot will see. Without validation episodes, on the training episodes with their own p_k.
+    """
+    val = set(model.report.get("validation_episodes", []))
+    held_out = [e for e in dataset.episodes if e.name in val]
+    if held_out:
+        pbs = [fit_pb(model, Dataset([e]))[0] for e in held_out]
+        detector = AnomalyDetector.calibrate(model, held_out, pbs)
+        return detector, f"{len(held_out)} validation episodes, each with a fitted p"
+    by_name = dict(zip(model.episodes, model.pb, strict=True))
+    train = [e for e in dataset.episodes if e.name in by_name]
+    detector = AnomalyDetector.calibrate(model, train, [by_name[e.name] for e in train])
+    return detector, f"{len(train)} training episodes with their own p_k (no validation split: optimistic)"
 
 
 def _fmt(losses: dict[str, float]) -> str:
