@@ -1,10 +1,16 @@
+import contextlib
+
 import numpy as np
 import pytest
 
 from dpmpb import pbspace, synthetic
+from dpmpb.config import config_from_dict
 from dpmpb.data import Dataset, load_dataset, write_episode
+from dpmpb.errors import DpmpbError
+from dpmpb.losses import persistence_mse
 from dpmpb.online import fit_pb
-from dpmpb.trainer import split_validation, train
+from dpmpb.progress import Reporter
+from dpmpb.trainer import inferable, split_validation, structure_selection, train
 from dpmpb.windows import window_index
 
 
@@ -20,6 +26,13 @@ def test_random_inputs_give_an_stm_with_per_signal_losses(syn_model):
     assert syn_model.outputs == ["q", "dq"]
     assert set(syn_model.losses) == {"q", "dq", "tau"}
     assert syn_model.losses["tau"] > 0.3 > max(syn_model.losses["q"], syn_model.losses["dq"])
+    # i.i.d. draws: persistence errs by twice the variance, 2 in normalised units; the states follow their dynamics.
+    persistence = syn_model.report["persistence"]
+    assert set(persistence) == {"q", "dq", "tau"}
+    assert persistence["tau"] == pytest.approx(2.0, abs=0.15)
+    assert syn_model.losses["tau"] > 0.5 * persistence["tau"]
+    assert max(syn_model.losses["q"] / persistence["q"], syn_model.losses["dq"] / persistence["dq"]) < 0.3
+    assert syn_model.report["inferable"] == {"rule": "persistence", "l_thre": 0.3, "persistence_ratio": 0.5}
 
 
 def test_pb_clusters_by_mass(syn_model):
@@ -43,13 +56,134 @@ def test_unseen_intermediate_mass_lands_between_its_neighbours(syn_model, tmp_pa
         assert 0.1 < t < 0.9, (episode.name, t)
 
 
-def test_feedback_policy_gives_a_ctm(tmp_path):
-    root = synthetic.make_dataset(tmp_path, episodes=3, steps=150, policy="feedback", seed=3)
-    cfg = synthetic.config(train={"epochs": 25, "select_epochs": 25})
-    model = train(load_dataset(root, cfg), cfg)
-    assert model.structure == "CTM"
-    assert model.losses["tau"] < cfg.train.l_thre
-    assert "tau" in model.outputs
+def test_persistence_is_what_holding_the_latest_input_scores():
+    # One window, n_burn 2: rows 0..5 of (s, u) = (t, 10 t); the scored rows predict rows 3..5 from rows 2..4.
+    t = np.arange(6.0)
+    window = np.stack([t, 10 * t], axis=1)[None]
+    # A control keeps its latest value, u[t + 1] = u[t]: an error of 10 on every row. A state is held at the last
+    # observed row (2) during the expansion: errors 1, 2, 3.
+    np.testing.assert_allclose(persistence_mse(window, 1, n_burn=2), [(1 + 4 + 9) / 3, 100.0])
+    # With the burn-in scored too, each burn-in row's state is observed: errors 1, 1, then 1, 2, 3.
+    np.testing.assert_allclose(persistence_mse(window, 1, n_burn=2, burn_loss=True), [(1 + 1 + 1 + 4 + 9) / 5, 100.0])
+
+
+@pytest.mark.parametrize(
+    ("name", "loss", "persistence", "rule", "kept"),
+    [
+        ("tau", 0.07, 0.07, "persistence", False),  # a random walk: below l_thre, no better than persistence
+        ("tau", 0.07, 0.07, "threshold", True),  # the paper's rule keeps it
+        ("tau", 0.04, 0.1, "persistence", True),  # clearly better than persistence
+        ("tau", 0.06, 0.1, "persistence", False),  # better, but not by half
+        ("tau", 0.35, 2.0, "persistence", False),  # far better than persistence, but not below l_thre
+        ("q", 0.07, 0.07, "persistence", True),  # a state: l_thre alone
+        ("q", 0.35, 2.0, "persistence", False),
+    ],
+)
+def test_the_inferable_rule(name, loss, persistence, rule, kept):
+    cfg = synthetic.config(train={"inferable": rule, "persistence_ratio": 0.5, "l_thre": 0.3})
+    assert inferable(name, {name: loss}, {name: persistence}, cfg) is kept
+
+
+SELECTION = {"epochs": 30, "n_step": 5, "batch": 32}
+"""Structure selection on 4 x 8 episodes of 150 steps: enough for the network to learn a feedback law."""
+
+
+def split_controls_config(**train):
+    """The synthetic robot with one control signal per force dimension (each can be driven by its own policy)."""
+    raw = {k: v for k, v in synthetic.CONFIG.items() if k in ("model", "train")}
+    raw["signals"] = [
+        *synthetic.CONFIG["signals"][:2],
+        {"name": "u_smooth", "kind": "control", "dim": 1, "min": -1.0, "max": 1.0, "columns": ["tau_0"]},
+        {"name": "u_sat", "kind": "control", "dim": 1, "min": -1.0, "max": 1.0, "columns": ["tau_1"]},
+    ]
+    raw["train"] = {**raw["train"], **train}
+    return config_from_dict(raw, "test")
+
+
+def test_a_random_walk_of_commands_gives_an_stm_though_the_threshold_alone_says_ctm(tmp_path):
+    """Exploration by a bounded random walk: the next command is the current one plus a little, so L_n is low, yet
+    the network predicts it no better than persistence: no policy to learn, an STM. The paper's plain threshold
+    would keep it (a CTM that can only replay the exploration)."""
+    root = synthetic.make_dataset(tmp_path, episodes=8, steps=150, policy="walk", seed=3)
+    cfg = synthetic.config(train=SELECTION)
+    sel = structure_selection(load_dataset(root, cfg), cfg)
+    print("walk:", sel)
+    assert sel.structure == "STM" and sel.kept == ["q", "dq"]
+    # The network learned the plant (its states better than persistence; measured 0.56 and 0.33 of it) but not the
+    # command beyond persistence: no network can, the best prediction of a reflected walk errs by 0.97 of it.
+    assert max(sel.losses[n] / sel.persistence[n] for n in ("q", "dq")) < 0.75, sel
+    assert sel.losses["tau"] > 0.8 * sel.persistence["tau"], sel  # measured 1.6
+    # The walk's steps are uniform in +-0.2 on a range of [-1, 1]: persistence is their variance, about 0.04 of u's.
+    assert 0.02 < sel.persistence["tau"] < 0.07
+    assert sel.losses["tau"] < cfg.train.l_thre  # so the paper's plain rule reads it as inferable: a CTM
+    plain = synthetic.config(train={**SELECTION, "inferable": "threshold"})
+    assert inferable("tau", sel.losses, sel.persistence, plain)
+
+
+def test_feedback_policies_smooth_or_saturated_give_a_ctm(tmp_path):
+    """u = pi(s) from a smooth law (force 0) and a saturated one (force 1, clipped a third of the time or more): the
+    network predicts both far better than persistence, so both are kept and the model is a CTM."""
+    root = synthetic.make_dataset(tmp_path, episodes=8, steps=150, policy=("feedback", "saturated"), seed=0)
+    cfg = split_controls_config(**SELECTION)
+    sel = structure_selection(load_dataset(root, cfg), cfg)
+    print("feedback:", sel)
+    assert sel.structure == "CTM" and sel.kept == ["q", "dq", "u_smooth", "u_sat"]
+    for name in ("u_smooth", "u_sat"):
+        assert sel.losses[name] < 0.4 * sel.persistence[name], (name, sel)  # measured 0.23-0.33 (seeds 0-2)
+
+
+class Recorder(Reporter):
+    """A quiet reporter that records warnings and the start of every training run, in order."""
+
+    def __init__(self):
+        super().__init__(None)
+        self.events = []
+
+    def warn(self, text):
+        super().warn(text)
+        self.events.append(("warn", text))
+
+    @contextlib.contextmanager
+    def epochs(self, label, total):
+        self.events.append(("train", label))
+        with super().epochs(label, total) as advance:
+            yield advance
+
+
+def noisy_sensor_data(root):
+    """The synthetic robot with a third state signal `noise` that is i.i.d. noise: structure selection drops it."""
+    raw = {**synthetic.CONFIG, "signals": [*synthetic.CONFIG["signals"], {"name": "noise", "kind": "state", "dim": 1}]}
+    raw["train"] = {**raw["train"], "epochs": 8, "l_thre": 0.9}
+    raw["control"] = {"objective": [{"term": "target", "signal": "noise", "ref": 0.0}]}
+    raw["online"] = {"fit_epochs": 20}  # the anomaly calibration's PB fits, after training: not what is tested
+    cfg = config_from_dict(raw, "test")
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        x = synthetic.rollout(1.0, 60, rng)
+        write_episode(root / "m1" / f"ep{i}.csv", np.insert(x, 4, rng.normal(size=60), axis=1), cfg)
+    return cfg, load_dataset(root, cfg)
+
+
+def test_a_target_that_structure_selection_drops_is_reported_before_the_final_training(tmp_path):
+    cfg, dataset = noisy_sensor_data(tmp_path)
+    rep = Recorder()
+    model = train(dataset, cfg, rep)
+    assert "noise" not in model.outputs and model.losses["noise"] > cfg.train.l_thre
+    (i, text), *_ = [(i, t) for i, (kind, t) in enumerate(rep.events) if kind == "warn" and "objective" in t]
+    assert "control.objective[0] (target noise)" in text and f"L_n {model.losses['noise']:.3f} >= l_thre 0.9" in text
+    assert "train.l_thre" in text  # what to do
+    final = ("train", f"training ({model.structure})")
+    assert [e for e in rep.events if e[0] == "train"] == [("train", "structure selection"), final]
+    assert rep.events.index(final) > i  # said before the minutes of the final training
+
+
+def test_require_targets_stops_before_the_final_training(tmp_path):
+    cfg, dataset = noisy_sensor_data(tmp_path)
+    cfg.train.require_targets = True
+    rep = Recorder()
+    with pytest.raises(DpmpbError, match=r"require_targets.*\n.*control.objective\[0\] \(target noise\).*l_thre"):
+        train(dataset, cfg, rep)
+    assert [e for e in rep.events if e[0] == "train"] == [("train", "structure selection")]
 
 
 def test_validation_split_is_stratified_and_keeps_every_class(syn_dataset):

@@ -26,6 +26,7 @@ _API = {
     "load_episode": "dpmpb.data",
     "write_episode": "dpmpb.data",
     "train": "dpmpb.trainer",
+    "structure_selection": "dpmpb.trainer",
     "Model": "dpmpb.model",
     "save_model": "dpmpb.modelfile",
     "load_model": "dpmpb.modelfile",

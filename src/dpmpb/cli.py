@@ -102,6 +102,8 @@ def train(
             {
                 "structure": model.structure,
                 "losses": model.losses,
+                "persistence": r.get("persistence", {}),
+                "inferable": r.get("inferable"),
                 "kept": model.outputs,
                 "final_loss": r["final_loss"],
                 "val_loss": r.get("val_loss"),
@@ -138,6 +140,7 @@ def inspect(
                 "episodes": model.episodes,
                 "current_pb": _floats(model.p),
                 "losses": model.losses,
+                "persistence": model.report.get("persistence", {}),
                 "report": {k: v for k, v in model.report.items() if k != "history"},
                 "anomaly_calibrated": bool(model.anomaly),
             }
@@ -145,14 +148,21 @@ def inspect(
         return
     rep = Reporter.terminal()
     rep.info(f"[bold]{model_path}[/bold]: {model.structure}, outputs {', '.join(model.outputs)}")
-    t = Table(title="signals")
-    for col in ("signal", "kind", "dim", "range", "L_n"):
+    persistence = model.report.get("persistence", {})
+    t = Table(title="signals (L_n and the loss of persistence, normalised units)")
+    for col in ("signal", "kind", "dim", "range", "L_n", "persistence", "output"):
         t.add_column(col)
     for s in cfg.signals:
         rng = f"[{s.min}, {s.max}]" if s.kind == "control" else ""
-        loss = model.losses.get(s.name)
-        t.add_row(s.name, s.kind, str(s.dim), rng, "" if loss is None else f"{loss:.3f}")
+        loss, base = model.losses.get(s.name), persistence.get(s.name)
+        kept = "kept" if s.name in model.outputs else "removed"
+        t.add_row(s.name, s.kind, str(s.dim), rng, _num(loss, ""), _num(base, ""), kept)
     rep.table(t)
+    rule = model.report.get("inferable")
+    if rule:
+        ratio = rule["persistence_ratio"]
+        also = f", a control also below {ratio} x persistence" if rule["rule"] == "persistence" else ""
+        rep.info(f"structure selection kept signals with L_n < {rule['l_thre']}{also}")
     t = Table(title=f"parametric bias (P = {model.pb.shape[1]})")
     t.add_column("class")
     t.add_column("episodes", justify="right")
@@ -166,15 +176,15 @@ def inspect(
     r = model.report
     if r:
         cons = r.get("pb_consistency", {})
-
-        def num(v):
-            return "n/a" if v is None else f"{v:.3f}"
-
         rep.info(
-            f"final loss {num(r.get('final_loss'))}, validation loss {num(r.get('val_loss'))} (no change: "
-            f"{num(r.get('no_change_loss'))}), PB leave-one-out accuracy {num(cons.get('loo_accuracy'))}, "
-            f"silhouette {num(cons.get('silhouette'))}"
+            f"final loss {_num(r.get('final_loss'))}, validation loss {_num(r.get('val_loss'))} (no change: "
+            f"{_num(r.get('no_change_loss'))}), PB leave-one-out accuracy {_num(cons.get('loo_accuracy'))}, "
+            f"silhouette {_num(cons.get('silhouette'))}"
         )
+
+
+def _num(v: float | None, missing: str = "n/a") -> str:
+    return missing if v is None else f"{v:.3f}"
 
 
 @app.command()
@@ -790,7 +800,12 @@ def demo(
 def synthetic(
     output: Annotated[Path, typer.Argument(help="Dataset folder to write.")],
     config_out: Annotated[Path | None, typer.Option("--config", help="Also write its config YAML here.")] = None,
-    policy: Annotated[str, typer.Option(help="'random' inputs (STM data) or 'feedback' (CTM data).")] = "random",
+    policy: Annotated[
+        str,
+        typer.Option(
+            help="'random' inputs or a random 'walk' (STM data), a smooth 'feedback' or a 'saturated' one (CTM data)."
+        ),
+    ] = "random",
     episodes: Annotated[int, typer.Option(help="Episodes per mass.", min=1)] = 4,
     steps: Annotated[int, typer.Option(help="Steps per episode.", min=2)] = 200,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
@@ -799,8 +814,8 @@ def synthetic(
     from dpmpb import synthetic as syn
     from dpmpb.config import save_config
 
-    if policy not in ("random", "feedback"):
-        raise DpmpbError(f"--policy must be 'random' or 'feedback', got {policy!r}")
+    if policy not in syn.POLICIES:
+        raise DpmpbError(f"--policy must be one of {', '.join(syn.POLICIES)}, got {policy!r}")
     syn.make_dataset(output, episodes=episodes, steps=steps, policy=policy, seed=seed)
     if config_out is not None:
         save_config(syn.config(), config_out)

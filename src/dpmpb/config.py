@@ -153,6 +153,18 @@ class TrainConfig(_Section):
     """Fraction of each class's episodes held out for validation (at least one episode of a class stays in training)."""
     l_thre: PositiveFloat = 0.3
     """Structure selection: a signal is kept in the output when its loss L_n (normalised units) is below this."""
+    inferable: Literal["persistence", "threshold"] = "persistence"
+    """Structure selection's rule for a control signal. `persistence`: kept when L_n < l_thre and L_n <
+    persistence_ratio x the loss of persistence (`u[t+1] = u[t]`) on the same windows, i.e. when the network predicts
+    the command clearly better than "it stays as it is" (a random walk of commands is easy to predict, yet no policy
+    to learn); `threshold`: the paper's rule, L_n < l_thre alone. State signals always use L_n < l_thre."""
+    persistence_ratio: Annotated[float, Field(gt=0, le=1)] = 0.5
+    """`inferable: persistence`: a kept control signal's largest L_n relative to its persistence loss (on the
+    synthetic robot, learned feedback policies measured 0.21 to 0.39 and a random walk of commands 1.3, where no
+    network can beat 0.97; docs/architecture.md)."""
+    require_targets: bool = False
+    """Stop with an error, before the final training, when structure selection leaves out a signal that a term of
+    control.objective or online.objective needs (false: a warning)."""
     structure: Literal["auto", "STM", "CTM"] = "auto"
     """`auto`: choose by structure selection; `STM` / `CTM`: skip it and use that output."""
     select_epochs: PositiveInt | None = None

@@ -42,6 +42,22 @@ def scored_rows(n_rows: int, n_burn: int, burn_loss: bool) -> np.ndarray:
     return w / w.sum()
 
 
+def persistence_mse(windows: np.ndarray, s_dim: int, n_burn: int, burn_loss: bool = False) -> np.ndarray:
+    """Per-dimension MSE `(S + U,)` of persistence over windows `(B, W, S + U)`, on the rows `window_loss` scores.
+
+    Persistence predicts that a dimension keeps the latest value the network is given of it at that step: row `t`'s
+    prediction of `x[t + 1]` is `u[t]` for a control (the window's `u` is an input at every step) and `s[min(t,
+    n_burn)]` for a state (observed during the burn-in; the expansion feeds back predictions, so the last state it
+    sees is row `n_burn`'s). It is what the network scores without learning anything about the robot.
+    """
+    windows = np.asarray(windows, np.float64)
+    n = windows.shape[1] - 1
+    pred = windows[:, :-1].copy()
+    pred[:, :, :s_dim] = windows[:, np.minimum(np.arange(n), n_burn), :s_dim]
+    rows = scored_rows(n, n_burn, burn_loss)
+    return np.einsum("t,btd->d", rows, (pred - windows[:, 1:]) ** 2) / windows.shape[0]
+
+
 def window_loss(
     params: Params,
     layout: Layout,

@@ -94,18 +94,38 @@ class Reporter:
 
             yield advance
 
-    def structure(self, losses: dict[str, float], kept: list[str], structure: str, l_thre: float) -> None:
-        """The L_n table and the STM/CTM decision, as the paper reports them."""
+    def structure(
+        self,
+        losses: dict[str, float],
+        kept: list[str],
+        structure: str,
+        l_thre: float,
+        persistence: dict[str, float] | None = None,
+        ratio: float | None = None,
+    ) -> None:
+        """The L_n table and the STM/CTM decision, as the paper reports them, with each signal's persistence loss.
+
+        `ratio`: the `train.persistence_ratio` a control signal's L_n must stay under (None: the paper's plain
+        threshold rule).
+        """
         if self.console is None:
             return
         if losses:
-            t = Table(title=f"structure selection (L_thre = {l_thre})")
+            rule = f"L_n < {l_thre}" + (f"; a control also L_n < {ratio} x persistence" if ratio is not None else "")
+            t = Table(title=f"structure selection (kept: {rule})")
             t.add_column("n")
             t.add_column("signal")
             t.add_column("L_n", justify="right")
+            if persistence:
+                t.add_column("persistence", justify="right")
+                t.add_column("L_n / persistence", justify="right")
             t.add_column("output")
             for i, (name, loss) in enumerate(losses.items(), 1):
-                t.add_row(str(i), name, f"{loss:.3f}", "kept" if name in kept else "removed")
+                row = [str(i), name, f"{loss:.3f}"]
+                if persistence:
+                    base = persistence[name]
+                    row += [f"{base:.3f}", f"{loss / base:.2f}" if base > 0 else "inf"]
+                t.add_row(*row, "kept" if name in kept else "removed")
             self.table(t)
         self.info(f"network structure: [bold]{structure}[/bold] (output: {', '.join(kept)})")
 

@@ -1,21 +1,30 @@
 """A small synthetic robot whose true condition is known: a 2-D point mass on a stiffening spring, with damping.
 
 `m q'' = tau - k q - k3 q^3 - c q'`, sampled at `DT`; the condition is the mass `m` (the load the robot carries).
-Signals: `q` (2) position, `dq` (2) velocity, `tau` (2) force in [-1, 1]. With `policy="random"` the force is drawn
-uniformly at every step (so the data call for an STM); with `policy="feedback"` it is a deterministic function of the
-state (a limit-cycle controller, so the data call for a CTM). Used by the tests, the examples and the quick start::
+Signals: `q` (2) position, `dq` (2) velocity, `tau` (2) force in [-1, 1]. The force comes from one of `POLICIES`:
+
+- `random`: a uniform draw at every step, independent of everything (the data call for an STM);
+- `walk`: a bounded random walk (`collect.random_motion`'s, steps of `WALK_STEP` of the range): exploration whose
+  next command is the current one plus a little, so it is easy to predict yet says nothing about the plant (an STM);
+- `feedback`: a smooth deterministic function of the sensed state, `feedback_policy` (a limit-cycle controller; the
+  data call for a CTM);
+- `saturated`: a non-smooth one, `saturated_policy` (the same law at a high gain, clipped: a CTM).
+
+Used by the tests, the examples and the quick start::
 
     dpmpb synthetic data/ --config config.yaml && dpmpb train config.yaml data/ -o model.safetensors
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import ClassVar
 
 import gymnasium
 import numpy as np
 
+from dpmpb.collect import random_motion
 from dpmpb.config import Config, config_from_dict
 from dpmpb.data import write_episode
 from dpmpb.errors import ConfigError
@@ -32,9 +41,48 @@ NOISE = 0.03
 """Std of the measurement noise on q and dq (a real sensor is never exact; anomaly thresholds rest on it)."""
 
 
+WALK_STEP = 0.1
+"""Step of the `walk` policy, as a fraction of the force range (the next force differs by at most 0.2)."""
+
+
 def feedback_policy(q: np.ndarray, dq: np.ndarray) -> np.ndarray:
     """A deterministic, smooth state feedback that sustains an oscillation (Van der Pol-like), inside [-0.8, 0.8]."""
     return 0.8 * np.tanh(1.0 * (1.0 - 4.0 * q**2) * dq - 0.3 * q)
+
+
+def saturated_policy(q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """`feedback_policy`'s law at twice the gain, clipped to [-0.8, 0.8] (a third of the time or more): not smooth."""
+    return 0.8 * np.clip(2.0 * ((1.0 - 4.0 * q**2) * dq - 0.3 * q), -1.0, 1.0)
+
+
+POLICIES = ("random", "walk", "feedback", "saturated")
+"""How an episode's force is chosen (see the module docstring)."""
+
+
+Policy = str | tuple[str, str] | Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""A name of `POLICIES`, a pair of names (one per force dimension) or a function `u(q, dq) -> tau`."""
+
+
+def policy_for(policy: Policy, rng: np.random.Generator) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """`u(q, dq) -> tau` of one episode for a `Policy` (random ones draw from `rng`).
+
+    A pair of names drives each force dimension by its own policy (the plant's two dimensions are independent).
+    """
+    if callable(policy):
+        return policy
+    if isinstance(policy, tuple | list):
+        first, second = (policy_for(name, rng) for name in policy)
+        return lambda q, dq: np.array([first(q, dq)[0], second(q, dq)[1]])
+    if policy == "random":
+        return lambda q, dq: rng.uniform(-1.0, 1.0, 2)
+    if policy == "walk":
+        walk = random_motion(config(), "walk", WALK_STEP, seed=int(rng.integers(2**31)))
+        return lambda q, dq: walk(None, 0)
+    if policy == "feedback":
+        return feedback_policy
+    if policy == "saturated":
+        return saturated_policy
+    raise ConfigError(f"unknown synthetic policy {policy!r}; policies are {', '.join(POLICIES)}")
 
 
 def plant_step(q: np.ndarray, dq: np.ndarray, tau: np.ndarray, mass: float) -> tuple[np.ndarray, np.ndarray]:
@@ -50,7 +98,11 @@ def plant_step(q: np.ndarray, dq: np.ndarray, tau: np.ndarray, mass: float) -> t
 
 
 def rollout(
-    mass: float, steps: int, rng: np.random.Generator, policy: str = "random", noise: float = NOISE
+    mass: float,
+    steps: int,
+    rng: np.random.Generator,
+    policy: Policy = "random",
+    noise: float = NOISE,
 ) -> np.ndarray:
     """One episode `(steps, 6)`: columns q_0, q_1, dq_0, dq_1, tau_0, tau_1; `tau[t]` acts between t and t + 1.
 
@@ -74,20 +126,21 @@ def _episode(
     mass: float,
     steps: int,
     rng: np.random.Generator,
-    policy: str,
+    policy: Policy,
     noise: float,
     kick_every: int | None = None,
     kick: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(rows `(steps, 6)`, disturbed `(steps,)`) of `rollout`, with a kick every `kick_every` steps if given."""
+    u = policy_for(policy, rng)
     q = rng.uniform(-0.5, 0.5, 2)
     dq = rng.uniform(-0.5, 0.5, 2)
     for _ in range(SETTLE):
-        q, dq = plant_step(q, dq, rng.uniform(-1.0, 1.0, 2) if policy == "random" else feedback_policy(q, dq), mass)
+        q, dq = plant_step(q, dq, u(q, dq), mass)
     rows, flags = [], np.zeros(steps)
     for t in range(steps):
         s = np.concatenate([q, dq]) + noise * rng.normal(size=4)
-        tau = rng.uniform(-1.0, 1.0, 2) if policy == "random" else feedback_policy(s[:2], s[2:])
+        tau = u(s[:2], s[2:])
         rows.append(np.concatenate([s, tau]))
         q, dq = plant_step(q, dq, tau, mass)
         if kick_every and t % kick_every == kick_every // 2 and t + 1 < steps:
@@ -101,7 +154,7 @@ def make_dataset(
     masses: dict[str, float] | None = None,
     episodes: int = 4,
     steps: int = 200,
-    policy: str = "random",
+    policy: Policy = "random",
     seed: int = 0,
     suffix: str = ".csv",
     noise: float = NOISE,

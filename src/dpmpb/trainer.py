@@ -31,7 +31,7 @@ from dpmpb.anomaly import AnomalyDetector
 from dpmpb.config import Config
 from dpmpb.data import Dataset, Normalizer
 from dpmpb.errors import DpmpbError
-from dpmpb.losses import batch_loss
+from dpmpb.losses import batch_loss, persistence_mse
 from dpmpb.model import Model, make_layout
 from dpmpb.network import Layout, Params
 from dpmpb.online import fit_pb
@@ -68,7 +68,9 @@ class FitResult:
     history: list[dict[str, float]]
     mse_dims: np.ndarray
     """Per-output-dimension MSE at the end (normalised units): over the validation windows (each with its class's
-    centroid PB) when there are any, else over the training windows."""
+    centroid PB) when there are any, else over up to `MAX_EVAL_WINDOWS` training windows."""
+    scored: np.ndarray
+    """The windows `(V, W, S + U)` that `mse_dims` was measured on."""
 
     @property
     def final_loss(self) -> float:
@@ -198,8 +200,12 @@ def fit(
             history.append(row)
             advance(row)
     # L_n on held-out episodes: on training windows an LSTM with a PB per episode can memorise even random inputs.
-    mse = _evaluate(hp, state, x_dev, index_dev, eval_rows) if val_dev is None else _val_loss(hp, state, *val_dev)[1]
-    return FitResult(state["params"], np.asarray(state["pb"]), history, np.asarray(mse))
+    if val_dev is None:
+        mse = _evaluate(hp, state, x_dev, index_dev, eval_rows)
+        scored = np.asarray(gather(x_dev, index_dev[eval_rows], hp.width))
+    else:
+        mse, scored = _val_loss(hp, state, *val_dev)[1], val[0]
+    return FitResult(state["params"], np.asarray(state["pb"]), history, np.asarray(mse), scored)
 
 
 def signal_losses(config: Config, layout: Layout, mse_dims: np.ndarray) -> dict[str, float]:
@@ -241,9 +247,50 @@ def _validation(
     return windows, weights
 
 
-def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) -> Model:
-    """Structure selection (unless `train.structure` fixes it), then the final training; returns the model."""
-    reporter = reporter or Reporter.quiet()
+@dataclass(frozen=True)
+class Selection:
+    """What structure selection found and chose."""
+
+    losses: dict[str, float]
+    """L_n of every signal: the network's loss with `y = (s, u)` (normalised units, the scored expansion steps)."""
+    persistence: dict[str, float]
+    """The loss of persistence (`losses.persistence_mse`) of every signal, on the same windows and steps."""
+    kept: list[str]
+    """The signals adopted as outputs, in `Config.ordered` order."""
+    structure: str
+    """`CTM` if a control signal is kept, else `STM`."""
+
+
+def inferable(name: str, selection_losses: dict[str, float], persistence: dict[str, float], config: Config) -> bool:
+    """Whether structure selection keeps signal `name` in the output (`train.l_thre`, `train.inferable`).
+
+    A state signal: `L_n < l_thre`. A control signal, under `inferable: persistence` (default): also `L_n <
+    persistence_ratio * persistence`, since a command that persistence already predicts (exploration by a random walk,
+    a command held for long) can be predicted by any network without it having learned a policy; under `threshold`,
+    the paper's `L_n < l_thre` alone.
+    """
+    t = config.train
+    loss = selection_losses[name]
+    if loss >= t.l_thre:
+        return False
+    if config.signal(name).kind == "state" or t.inferable == "threshold":
+        return True
+    return loss < t.persistence_ratio * persistence[name]
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """A dataset split, normalised and cut into windows for training."""
+
+    train_ds: Dataset
+    val_ds: Dataset
+    normalizer: Normalizer
+    x: np.ndarray
+    index: np.ndarray
+    val: tuple[np.ndarray, np.ndarray] | None
+
+
+def _prepare(dataset: Dataset, config: Config, reporter: Reporter) -> _Prepared:
     cfg = config.train
     if not dataset.episodes:
         raise DpmpbError("no episodes to train on")
@@ -263,43 +310,135 @@ def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) ->
             f"{marked} rows marked disturbed: {len(every) - len(index)} of {len(every)} training windows, those that "
             "would predict them, left out"
         )
+    return _Prepared(train_ds, val_ds, normalizer, x, index, val)
 
+
+def _persistence(config: Config, scored: np.ndarray) -> dict[str, float]:
+    """Persistence loss of every signal on the windows `scored` `(V, W, S + U)`."""
+    t = config.train
+    full = make_layout(config, [s.name for s in config.ordered])
+    return signal_losses(config, full, persistence_mse(scored, config.s_dim, t.n_burn, t.burn_loss))
+
+
+def _select(data: _Prepared, config: Config, reporter: Reporter) -> Selection:
+    """Structure selection: train with `y = (s, u)`, measure L_n and persistence, keep the inferable signals."""
+    cfg = config.train
+    names = [s.name for s in config.ordered]
+    full = make_layout(config, names)
+    epochs = cfg.select_epochs or cfg.epochs
+    sel = fit(data.x, data.index, config, full, epochs, reporter, "structure selection", data.val)
+    losses = signal_losses(config, full, sel.mse_dims)
+    persistence = _persistence(config, sel.scored)
+    if data.val is None:
+        reporter.warn(
+            "no validation episodes: L_n is measured on the training episodes, which can hide that a "
+            "control input is unpredictable; keep train.val_fraction > 0 and 2+ episodes per class"
+        )
+    kept = [n for n in names if inferable(n, losses, persistence, config)]
+    if not any(config.signal(n).kind == "state" for n in kept):
+        raise DpmpbError(
+            f"structure selection kept no state signal (L_n: {_fmt(losses)}, l_thre {cfg.l_thre}); the data may "
+            "be too noisy or too short, or train.l_thre too low"
+        )
+    structure = "CTM" if any(config.signal(n).kind == "control" for n in kept) else "STM"
+    return Selection(losses, persistence, kept, structure)
+
+
+def structure_selection(dataset: Dataset, config: Config, reporter: Reporter | None = None) -> Selection:
+    """Structure selection alone, as `train` runs it first (the same split, windows and seed), without the rest."""
+    reporter = reporter or Reporter.quiet()
+    return _select(_prepare(dataset, config, reporter), config, reporter)
+
+
+def unavailable_terms(config: Config, selection: Selection | None, kept: list[str]) -> list[str]:
+    """One line for every objective term that a model predicting `kept` cannot serve: what, why and what to do.
+
+    A `control.objective` term on a state signal needs the model to predict that signal (the Controller refuses it
+    otherwise); an `online.objective` term needs its signal predicted whatever its kind (it scores the model's own
+    rollout, in which a control that is not an output is data that p cannot move).
+    """
+    t = config.train
+    lines = []
+    for section, terms, user in (
+        ("control", config.control.objective, "the Controller"),
+        ("online", config.online.objective, "the Online PB Updater"),
+    ):
+        for i, term in enumerate(terms):
+            sig = config.signal(term.signal)
+            if term.signal in kept or (section == "control" and sig.kind == "control"):
+                continue
+            if selection is None:
+                why, fix = f"train.structure: {t.structure}", "set train.structure: CTM (or auto)"
+            else:
+                loss, base = selection.losses[term.signal], selection.persistence[term.signal]
+                if loss >= t.l_thre:
+                    why = f"L_n {loss:.3f} >= l_thre {t.l_thre}"
+                    fix = (
+                        f"raise train.l_thre above {loss:.3f}, train longer or larger, record data from which "
+                        f"{term.signal!r} follows, or fix the output with train.structure"
+                    )
+                else:
+                    why = f"L_n {loss:.3f} is not below {t.persistence_ratio} x its persistence loss {base:.3f}"
+                    fix = "set train.inferable: threshold or a larger train.persistence_ratio, or train.structure"
+            lines.append(
+                f"{section}.objective[{i}] ({term.term} {term.signal}): structure selection left {sig.kind} signal "
+                f"{term.signal!r} out of the output ({why}), so the model will not predict it and {user} will "
+                f"refuse this term; {fix}"
+            )
+    return lines
+
+
+def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) -> Model:
+    """Structure selection (unless `train.structure` fixes it), then the final training; returns the model.
+
+    After structure selection, an objective term the adopted output cannot serve (`unavailable_terms`) is a warning,
+    or, with `train.require_targets`, a `DpmpbError` before the final training starts.
+    """
+    reporter = reporter or Reporter.quiet()
+    cfg = config.train
+    data = _prepare(dataset, config, reporter)
     states, controls = [s.name for s in config.states], [s.name for s in config.controls]
+    selection = None
     if cfg.structure == "auto":
-        full = make_layout(config, states + controls)
-        sel = fit(x, index, config, full, cfg.select_epochs or cfg.epochs, reporter, "structure selection", val)
-        losses = signal_losses(config, full, sel.mse_dims)
-        if val is None:
-            reporter.warn(
-                "no validation episodes: L_n is measured on the training episodes, which can hide that a "
-                "control input is unpredictable; keep train.val_fraction > 0 and 2+ episodes per class"
-            )
-        kept = [n for n in states + controls if losses[n] < cfg.l_thre]
-        if not any(n in states for n in kept):
-            raise DpmpbError(
-                f"structure selection kept no state signal (L_n: {_fmt(losses)}, l_thre {cfg.l_thre}); the data may "
-                "be too noisy or too short, or train.l_thre too low"
-            )
-        structure = "CTM" if any(n in controls for n in kept) else "STM"
+        selection = _select(data, config, reporter)
+        kept, structure, losses = selection.kept, selection.structure, selection.losses
     else:
         kept = states + (controls if cfg.structure == "CTM" else [])
         structure, losses = cfg.structure, {}
     dropped = [n for n in states if n not in kept]
-    reporter.structure(losses, kept, structure, cfg.l_thre)
+    reporter.structure(
+        losses,
+        kept,
+        structure,
+        cfg.l_thre,
+        selection.persistence if selection else None,
+        cfg.persistence_ratio if cfg.inferable == "persistence" else None,
+    )
     for n in dropped:
         reporter.warn(f"state signal {n!r} is not predicted (L_n >= l_thre): it stays an input, cannot be a target")
+    missing = unavailable_terms(config, selection, kept)
+    if missing and cfg.require_targets:
+        raise DpmpbError(
+            "structure selection left out signals the objectives need (train.require_targets: true):\n  "
+            + "\n  ".join(missing)
+        )
+    for line in missing:
+        reporter.warn(line)
 
     layout = make_layout(config, kept)
-    result = fit(x, index, config, layout, cfg.epochs, reporter, f"training ({structure})", val)
+    result = fit(data.x, data.index, config, layout, cfg.epochs, reporter, f"training ({structure})", data.val)
     if not losses:
         losses = signal_losses(config, layout, result.mse_dims)
+    train_ds, val = data.train_ds, data.val
     labels = [e.cls for e in train_ds.episodes]
     cons = pbspace.consistency(result.pb, labels)
     report: dict[str, Any] = {
         "final_loss": result.final_loss,
         "pb_consistency": cons.as_dict(),
-        "validation_episodes": [e.name for e in val_ds.episodes],
+        "validation_episodes": [e.name for e in data.val_ds.episodes],
         "dropped_states": dropped,
+        "persistence": selection.persistence if selection else _persistence(config, result.scored),
+        "inferable": {"rule": cfg.inferable, "l_thre": cfg.l_thre, "persistence_ratio": cfg.persistence_ratio},
         "history": result.history,
     }
     if val is not None:
@@ -308,7 +447,7 @@ def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) ->
     model = Model(
         config=config,
         params=result.params,
-        normalizer=normalizer,
+        normalizer=data.normalizer,
         pb=result.pb,
         episodes=[e.name for e in train_ds.episodes],
         episode_classes=labels,
