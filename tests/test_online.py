@@ -1,12 +1,18 @@
 """The Online PB Updater recognises and adapts to the synthetic robot's mass from streamed data."""
 
+import dataclasses
+
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dpmpb import synthetic
-from dpmpb.data import Episode
+from dpmpb import pbspace, synthetic
+from dpmpb.config import ObjectiveTerm
+from dpmpb.data import Dataset, Episode
 from dpmpb.errors import ConfigError
-from dpmpb.online import OnlinePBUpdater, _update, prediction_loss, steps_to_recognize
+from dpmpb.model import make_layout
+from dpmpb.online import OnlinePBUpdater, _update, own_rollout, prediction_loss, steps_to_recognize
+from dpmpb.trainer import train
 
 
 @pytest.fixture(scope="module")
@@ -91,8 +97,9 @@ def test_window_longer_than_buffer_is_refused(syn_model):
         OnlinePBUpdater(syn_model, config=cfg)
 
 
-def test_motion_style_term_moves_pb_along_the_speed_axis(syn_model):
-    """The paper's motion-style update: an extra term on the model's own rollout changes where p goes."""
+def test_a_python_term_on_the_own_rollout_moves_pb_toward_faster_motion(syn_model):
+    """An `extra` callable: maximising the predicted velocity moves p from the streamed mass (m1) toward the lighter,
+    faster one (m0.5), further than the prediction loss alone takes it."""
     x = synthetic.rollout(1.0, 120, np.random.default_rng(3))
     plain = OnlinePBUpdater(syn_model)
     list(plain.stream(x))
@@ -102,7 +109,85 @@ def test_motion_style_term_moves_pb_along_the_speed_axis(syn_model):
 
     styled = OnlinePBUpdater(syn_model, extra=faster)
     list(styled.stream(x))
-    assert not np.allclose(plain.p, styled.p)
+    m1, light = syn_model.class_pb("m1"), syn_model.class_pb("m0.5")
+    print("toward m0.5:", pbspace.between(plain.p, m1, light), pbspace.between(styled.p, m1, light))
+    assert pbspace.between(styled.p, m1, light) > pbspace.between(plain.p, m1, light) + 0.2
+
+
+GAINS = {"slow": 0.4, "fast": 1.0}
+"""The style classes: the synthetic feedback policy at two gains (the fast one's commands change faster)."""
+
+
+def styled(gain):
+    return lambda q, dq: gain * synthetic.feedback_policy(q, dq)
+
+
+@pytest.fixture(scope="module")
+def style_model():
+    """A CTM of one plant driven by the feedback policy in two styles, `slow` and `fast`."""
+    train_cfg = {"epochs": 25, "batch": 32, "structure": "CTM", "n_step": 5}
+    cfg = synthetic.config(train=train_cfg, online={"fit_epochs": 20})  # few fits: anomaly calibration is not tested
+    rng = np.random.default_rng(0)
+    episodes = [
+        Episode(f"{cls}/ep{i}", cls, synthetic.rollout(1.0, 120, rng, policy=styled(gain)))
+        for cls, gain in GAINS.items()
+        for i in range(4)
+    ]
+    return train(Dataset(episodes), cfg)
+
+
+def with_online_objective(model, terms):
+    online = model.config.online.model_copy(update={"objective": [ObjectiveTerm(**t) for t in terms]})
+    return dataclasses.replace(model, config=model.config.model_copy(update={"online": online}))
+
+
+def test_the_configured_motion_style_term_moves_pb_toward_the_fast_style(style_model):
+    """The paper's motion-style update from the config: online.objective = a `smooth` term on the command with w1 < 0
+    (maximise the change of the predicted commands, `start: 1`). Streaming the slow style, p stays near the slow
+    class with w1 = 0 and goes toward the fast one with w1 < 0. (If online.objective were ignored, both would stay.)"""
+    assert style_model.structure == "CTM"
+    slow, fast = style_model.class_pb("slow"), style_model.class_pb("fast")
+    stream = synthetic.rollout(1.0, 120, np.random.default_rng(9), policy=styled(GAINS["slow"]))
+    where = {}
+    for w1 in (0.0, -0.3):
+        model = with_online_objective(style_model, [{"term": "smooth", "signal": "tau", "weight": w1, "start": 1}])
+        updater = OnlinePBUpdater(model)
+        list(updater.stream(stream))
+        where[w1] = pbspace.between(np.asarray(updater.p), slow, fast)
+    print("slow -> fast:", where)  # measured 0.12 and 0.87
+    assert where[0.0] < 0.35
+    assert where[-0.3] > 0.6 and where[-0.3] > where[0.0] + 0.4
+    plain = OnlinePBUpdater(style_model)  # no term at all: the same as w1 = 0
+    list(plain.stream(stream))
+    assert pbspace.between(np.asarray(plain.p), slow, fast) == pytest.approx(where[0.0], abs=1e-5)
+
+
+def test_the_own_rollout_holds_row_k_of_the_window_at_row_k():
+    layout = make_layout(synthetic.config(), ["q", "tau"])  # a CTM that does not predict dq
+    window = jnp.arange(4 * 6, dtype=jnp.float32).reshape(4, 6)
+    mean = -jnp.arange(3 * 4, dtype=jnp.float32).reshape(3, 4) - 1  # rows predict window rows 1..3: q_0 q_1 tau_0 tau_1
+    r = own_rollout(layout, window, mean, None)
+    np.testing.assert_array_equal(r.s[0], window[0, :4])
+    np.testing.assert_array_equal(r.u[0], window[0, 4:])
+    np.testing.assert_array_equal(r.s[1:, :2], mean[:, :2])
+    np.testing.assert_array_equal(r.s[1:, 2:], jnp.tile(window[0, 2:4], (3, 1)))  # dq is not predicted: held
+    np.testing.assert_array_equal(r.u[1:], mean[:, 2:])
+    assert r.var is None and int(r.t) == 0
+    stm = make_layout(synthetic.config(), ["q", "dq"])
+    r = own_rollout(stm, window, mean, None)
+    np.testing.assert_array_equal(r.u, window[:, 4:])  # an STM's rollout takes the recorded controls
+
+
+@pytest.mark.parametrize(
+    ("term", "message"),
+    [
+        ({"term": "smooth", "signal": "tau", "weight": -0.3}, r"online.objective\[0\] \(smooth tau\).*STM"),
+        ({"term": "target", "signal": "q"}, r"online.objective\[0\] \(target q\): give the target's ref"),
+    ],
+)
+def test_online_terms_that_cannot_move_p_are_refused(syn_model, term, message):
+    with pytest.raises(ConfigError, match=message):
+        OnlinePBUpdater(with_online_objective(syn_model, [term]))
 
 
 def test_marked_rows_are_never_predicted_by_an_update(syn_model):

@@ -8,8 +8,22 @@ All three take the trainer's window loss and differentiate it with respect to `p
 - recognition: the class of the nearest trained `p_k` centroid, and its distance, after every step.
 - `fit_pb`: the same loss over all windows of whole episodes, Adam, many steps (a new condition, offline).
 
-The update loss can take extra objective terms on the model's own rollout (the paper's motion-style update:
-maximise the predicted control velocity while still predicting the data).
+The update loss can take extra terms on the model's own rollout: the paper's motion-style update,
+`L = |s_data - s_pred| + w1 |u_pred[3:T] - u_pred[2:T-1]|` with `w1 < 0`, maximises the predicted control velocity
+while still predicting the data. They come from `online.objective` (the control objective's terms, `objectives.py`)
+or from a Python callable (`extra`). The own rollout of a buffer window `x[0 .. W-1]` starts from its first row,
+observed, with a zero LSTM state; every later row is the model's prediction (its states fed back, and its controls
+too for a CTM). Terms see it as an objectives `Rollout` whose row `k` is the window's row `k`:
+
+- `s` `(W, S)`: row 0 the observed `s[0]`, rows `1 .. W-1` the predicted `s[1] .. s[W-1]` (a state the model does
+  not predict is held at `s[0]`, as in control);
+- `u` `(W, U)`: row 0 the observed `u[0]`, rows `1 .. W-1` the predicted `u[1] .. u[W-1]` (a CTM);
+- `var`: the predicted variances (mean-variance models), `t = 0`: periodic masks count from the window's first row.
+
+So the horizon of a term is `W - 1 = n_burn + n_step` rows (`online.n_burn`, `online.n_step`), a `smooth` term on a
+control with `start: 1` is the paper's `u_pred[k+1] - u_pred[k]` over the predicted controls only, and a `target`
+needs its `ref` in the config (no caller passes one). A term on a signal the model does not predict cannot depend on
+`p` and is refused (for a control: an STM, whose rollout takes the recorded controls).
 """
 
 from __future__ import annotations
@@ -30,6 +44,7 @@ from dpmpb.errors import ConfigError, DataError
 from dpmpb.losses import batch_loss
 from dpmpb.model import Model
 from dpmpb.network import Layout, Params, expand
+from dpmpb.objectives import Refs, Rollout, TermsObjective, objective_from_terms
 from dpmpb.windows import dataset_windows, gather, window_index
 
 FIT_BATCH = 512
@@ -127,28 +142,49 @@ class _UpdateSpec:
     momentum: float
     rollout_weight: float
     extra: RolloutTerm | None
+    objective: TermsObjective | None
+    """`online.objective` resolved (its references are passed to `_update`, not held here)."""
 
     def optimizer(self) -> optax.GradientTransformation:
         """MomentumSGD, as in the paper."""
         return optax.sgd(self.lr, momentum=self.momentum or None)
 
 
-def _update_loss(spec: _UpdateSpec, params: Params, windows: jax.Array, p: jax.Array) -> jax.Array:
+def own_rollout(layout: Layout, window: jax.Array, mean: jax.Array, var: jax.Array | None) -> Rollout:
+    """The `Rollout` of the model's own rollout over `window` `(W, S + U)`: row `k` is the window's row `k`.
+
+    `mean`, `var` `(W - 1, N_out)`: `network.expand`'s outputs over `window[:-1]` (row `t` predicts row `t + 1`).
+    Row 0 is observed; later rows hold the predictions, a state the model does not predict held at row 0 and a
+    control it does not predict (an STM) taken from the window.
+    """
+    s_dim = layout.s_dim
+    out = np.asarray(layout.out_idx)
+    states, controls = np.flatnonzero(out < s_dim), np.flatnonzero(out >= s_dim)
+    s = jnp.tile(window[0, :s_dim], (window.shape[0], 1)).at[1:, out[states]].set(mean[:, states])
+    u = window[:, s_dim:].at[1:, out[controls] - s_dim].set(mean[:, controls])
+    v = None if var is None else jnp.zeros_like(s).at[1:, out[states]].set(var[:, states])
+    return Rollout(s, u, v, jnp.int32(0))
+
+
+def _update_loss(spec: _UpdateSpec, params: Params, windows: jax.Array, p: jax.Array, refs: Refs) -> jax.Array:
     pbs = jnp.broadcast_to(p, (windows.shape[0], p.shape[0]))
     loss = spec.rollout_weight * batch_loss(params, spec.layout, windows, pbs, spec.n_burn)[0]
-    if spec.extra is not None:
+    if spec.extra is not None or spec.objective is not None:
         feed_u = any(j >= spec.layout.s_dim for j in spec.layout.out_idx)
 
-        def own_rollout(window):
+        def terms(window):
             (mean, var), _ = expand(params, spec.layout, window[:-1], p, 0, feed_controls=feed_u)
-            return spec.extra(mean, var)
+            value = 0.0 if spec.extra is None else spec.extra(mean, var)
+            if spec.objective is not None:
+                value = value + spec.objective(own_rollout(spec.layout, window, mean, var), refs)
+            return value
 
-        loss = loss + jax.vmap(own_rollout)(windows).mean()
+        loss = loss + jax.vmap(terms)(windows).mean()
     return loss
 
 
 @functools.partial(jax.jit, static_argnames="spec")
-def _update(spec: _UpdateSpec, params, buffer, pool, n_pool, p, opt_state, key):
+def _update(spec: _UpdateSpec, params, buffer, pool, n_pool, p, opt_state, key, refs):
     """`epochs` MomentumSGD steps on p over `batch` windows drawn from the buffer, starting at `pool[:n_pool]`."""
     opt = spec.optimizer()
 
@@ -156,7 +192,7 @@ def _update(spec: _UpdateSpec, params, buffer, pool, n_pool, p, opt_state, key):
         p, opt_state = carry
         starts = pool[jax.random.randint(k, (spec.batch,), 0, n_pool)]
         windows = jax.vmap(lambda s: jax.lax.dynamic_slice_in_dim(buffer, s, spec.width, axis=0))(starts)
-        value, g = jax.value_and_grad(lambda q: _update_loss(spec, params, windows, q))(p)
+        value, g = jax.value_and_grad(lambda q: _update_loss(spec, params, windows, q, refs))(p)
         updates, opt_state = opt.update(g, opt_state, p)
         return (optax.apply_updates(p, updates), opt_state), value
 
@@ -188,6 +224,7 @@ class OnlinePBUpdater:
     config: OnlineConfig | None = None
     p0: np.ndarray | None = None
     extra: RolloutTerm | None = None
+    """A Python term on the own rollout, added to `config.objective`'s terms."""
     seed: int = 0
     history: list[UpdateResult] = field(default_factory=list)
 
@@ -203,6 +240,8 @@ class OnlinePBUpdater:
                 f"online.n_max ({cfg.n_max}) is shorter than one window (n_burn + n_step + 1 = {width}); raise "
                 "online.n_max or set online.n_step / online.n_burn"
             )
+        objective = self._objective(cfg, width - 1)
+        self._refs = {} if objective is None else {k: jnp.asarray(v) for k, v in objective.refs().items()}
         self._spec = _UpdateSpec(
             self.model.layout,
             cfg.n_max,
@@ -214,10 +253,31 @@ class OnlinePBUpdater:
             cfg.momentum,
             cfg.rollout_weight,
             self.extra,
+            objective,
         )
         self._start = max(cfg.n_thre, width)
         self._classes, self._centroids = self.model.centroids()
         self.reset(self.p0)
+
+    def _objective(self, cfg: OnlineConfig, horizon: int) -> TermsObjective | None:
+        """`cfg.objective` resolved against the model, or None; refuses terms that cannot depend on p."""
+        if not cfg.objective:
+            return None
+        model = self.model
+        for i, t in enumerate(cfg.objective):
+            label = f"online.objective[{i}] ({t.term} {t.signal})"
+            sig = model.config.signal(t.signal)
+            if sig.kind == "control" and t.signal not in model.outputs:
+                raise ConfigError(
+                    f"{label}: the model does not predict control signal {t.signal!r} (an {model.structure}), so its "
+                    "own rollout takes the recorded controls and the term cannot move p; remove the term, or train "
+                    "a CTM (train.structure: CTM)"
+                )
+            if t.term == "target" and t.ref is None:
+                raise ConfigError(f"{label}: give the target's ref in the config; no caller passes one online")
+        return objective_from_terms(
+            cfg.objective, model.config, model.outputs, model.normalizer, horizon, "online.objective"
+        )
 
     def reset(self, p0: np.ndarray | str | None = None) -> None:
         """Empty the buffer and start again from `p0` (a vector, 'mean', 'zeros' or a class; default online.init)."""
@@ -263,6 +323,7 @@ class OnlinePBUpdater:
                 self.p,
                 self._opt_state,
                 k,
+                self._refs,
             )
             loss = float(value)
         p = np.asarray(self.p)
