@@ -1,4 +1,5 @@
-"""The command line, run for real in subprocesses on a small generated dataset."""
+"""The command line, run for real in subprocesses: `train` on a small generated dataset, the commands that read a
+model on that one and on the session's well-trained synthetic model (conftest), whose answers are known."""
 
 import json
 import subprocess
@@ -8,6 +9,7 @@ import pytest
 
 from dpmpb import synthetic
 from dpmpb.config import save_config
+from dpmpb.modelfile import save_model
 
 
 def run(*args, cwd, check=True):
@@ -37,13 +39,25 @@ def trained(workdir):
     return last_json(proc)
 
 
+@pytest.fixture(scope="module")
+def good(syn_model, workdir):
+    """The session's synthetic model (four masses, enough data for PB to code the mass) as a file, and one new
+    episode of every mass to read with it."""
+    save_model(syn_model, workdir / "good.safetensors")
+    synthetic.make_dataset(workdir / "held", episodes=1, steps=200, seed=77)
+    return "good.safetensors"
+
+
 def test_train_json(trained, workdir):
-    assert trained["structure"] in ("STM", "CTM")
-    assert set(trained["losses"]) == {"q", "dq", "tau"}
-    assert trained["kept"][:2] == ["q", "dq"]
+    # Random inputs: the command is unpredictable, so an STM; the network beats predicting "no change".
+    assert trained["structure"] == "STM" and trained["kept"] == ["q", "dq"]
+    assert set(trained["losses"]) == set(trained["persistence"]) == {"q", "dq", "tau"}
+    assert trained["losses"]["tau"] > 0.3 > max(trained["losses"]["q"], trained["losses"]["dq"])
+    assert 1.5 < trained["persistence"]["tau"] < 2.6  # i.i.d. draws: twice the variance
+    assert trained["inferable"] == {"rule": "persistence", "l_thre": 0.3, "persistence_ratio": 0.5}
     assert trained["classes"] == ["m0.5", "m1", "m2", "m4"]
     assert set(trained["pb_consistency"]) == {"loo_accuracy", "silhouette"}
-    assert isinstance(trained["final_loss"], float)
+    assert trained["val_loss"] < 0.8 * trained["no_change_loss"]
     assert (workdir / "model.safetensors").stat().st_size > 1000
     assert (workdir / "pb.png").read_bytes()[:4] == b"\x89PNG"
 
@@ -57,8 +71,10 @@ def test_inspect_json(trained, workdir):
     assert all(len(row) == 2 for row in info["pb"])
     assert info["episodes"][0].split("/")[0] == info["episode_classes"][0]
     assert info["losses"] == pytest.approx(trained["losses"])
+    assert info["persistence"] == pytest.approx(trained["persistence"])
     human = run("inspect", "model.safetensors", cwd=workdir).stdout
     assert "parametric bias" in human and "m0.5" in human
+    assert "persistence" in human and f"{trained['persistence']['tau']:.3f}" in human
 
 
 def test_simulate_writes_csv_and_png(trained, workdir):
@@ -91,31 +107,32 @@ def test_adapt_writes_a_trajectory_and_saves_the_pb(trained, workdir):
     assert (workdir / "traj.png").read_bytes()[:4] == b"\x89PNG"
 
 
-def test_recognize_json(trained, workdir):
-    out = last_json(run("recognize", "model.safetensors", "data/m0.5/ep02.csv", "--json", cwd=workdir))
+@pytest.mark.parametrize("mass", list(synthetic.MASSES))
+def test_recognize_json_names_the_mass_of_a_new_episode(good, workdir, mass):
+    out = last_json(run("recognize", good, f"held/{mass}/ep00.csv", "--json", cwd=workdir))
     assert set(out) == {"class", "distance", "pb", "steps", "trajectory_classes"}
-    assert out["class"] in trained["classes"] and out["trajectory_classes"][-1] == out["class"]
+    assert out["class"] == mass and out["trajectory_classes"][-1] == mass and out["steps"] == 200
 
 
-def test_fit_pb_adds_a_class(trained, workdir):
+def test_fit_pb_adds_a_class_between_its_neighbours(good, workdir):
     import shutil
 
-    shutil.copy(workdir / "model.safetensors", workdir / "plus.safetensors")
+    shutil.copy(workdir / good, workdir / "plus.safetensors")
     synthetic.make_dataset(workdir / "new", masses=synthetic.UNSEEN, episodes=2, steps=120, seed=9)
     out = last_json(
         run("fit-pb", "plus.safetensors", "new/m1.4", "--add-class", "m1.4", "--json", "--epochs", "50", cwd=workdir)
     )
-    assert len(out["pb"]) == 2 and out["nearest"] in trained["classes"]
+    assert len(out["pb"]) == 2 and out["nearest"] in ("m1", "m2")  # mass 1.4 lies between masses 1 and 2
     info = last_json(run("inspect", "plus.safetensors", "--json", cwd=workdir))
     assert info["classes"][-1] == "m1.4" and info["pb"][-1] == pytest.approx(out["pb"], abs=1e-5)
 
 
-def test_detect_json_csv_and_plot(trained, workdir):
+def test_detect_json_csv_and_plot(good, workdir):
     out = last_json(
         run(
             "detect",
-            "model.safetensors",
-            "data/m4/ep00.csv",
+            good,
+            "held/m4/ep00.csv",
             "--pb",
             "m0.5",
             "--json",
@@ -129,8 +146,12 @@ def test_detect_json_csv_and_plot(trained, workdir):
     assert {"threshold", "distances", "per_signal", "anomalies", "first_anomaly"} <= set(out)
     assert len(out["distances"]) == len(out["steps"]) == len(out["per_signal"]["q"])
     assert set(out["per_signal"]) == {"q", "dq"}
-    assert out["first_anomaly"] == (out["anomalies"][0] if out["anomalies"] else None)
+    # The heaviest mass predicted as the lightest: flagged at once and most of the time; with its own PB, quiet.
+    assert out["first_anomaly"] is not None and out["first_anomaly"] <= 25
+    assert len(out["anomalies"]) > 0.5 * len(out["steps"])
     assert (workdir / "d.png").exists() and "d_q" in (workdir / "d.csv").read_text().splitlines()[0]
+    own = last_json(run("detect", good, "held/m4/ep00.csv", "--pb", "m4", "--json", cwd=workdir))
+    assert len(own["anomalies"]) <= 0.02 * len(own["steps"])
 
 
 def test_calibrate_on_given_episodes(trained, workdir):
@@ -166,22 +187,13 @@ def test_control_beats_its_baselines_and_reports_json(trained, workdir):
     controlled = objective("--pb", "m1", "--log", "ctl.csv")
     assert controlled < objective("--baseline", "zero") and controlled < objective("--baseline", "random")
     assert len((workdir / "ctl.csv").read_text().splitlines()) == 61
-    adapted = last_json(
-        run(
-            "control",
-            "model.safetensors",
-            "--env",
-            "dpmpb.synthetic:make",
-            "--condition",
-            "m4",
-            "--adapt",
-            "--steps",
-            "40",
-            "--json",
-            cwd=workdir,
-        )
-    )
-    assert adapted["pb_class"] in trained["classes"]
+
+
+def test_control_with_online_adaptation_recognises_the_mass(good, workdir):
+    args = ["--env", "dpmpb.synthetic:make", "--condition", "m0.5", "--adapt", "--steps", "80", "--json"]
+    adapted = last_json(run("control", good, *args, cwd=workdir))
+    assert adapted["steps"] == 80 and adapted["errors"] == 0
+    assert adapted["pb_class"] == "m0.5"
 
 
 def test_control_with_an_objective_file_and_env_config(trained, workdir):
