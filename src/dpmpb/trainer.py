@@ -261,7 +261,7 @@ class Selection:
     """`CTM` if a control signal is kept, else `STM`."""
 
 
-def inferable(name: str, selection_losses: dict[str, float], persistence: dict[str, float], config: Config) -> bool:
+def inferable(name: str, losses: dict[str, float], persistence: dict[str, float], config: Config) -> bool:
     """Whether structure selection keeps signal `name` in the output (`train.l_thre`, `train.inferable`).
 
     A state signal: `L_n < l_thre`. A control signal, under `inferable: persistence` (default): also `L_n <
@@ -270,7 +270,7 @@ def inferable(name: str, selection_losses: dict[str, float], persistence: dict[s
     the paper's `L_n < l_thre` alone.
     """
     t = config.train
-    loss = selection_losses[name]
+    loss = losses[name]
     if loss >= t.l_thre:
         return False
     if config.signal(name).kind == "state" or t.inferable == "threshold":
