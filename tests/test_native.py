@@ -14,8 +14,11 @@ import numpy as np
 import pytest
 
 from dpmpb import control, native, network, synthetic
-from dpmpb.control import Controller
+from dpmpb.config import ObjectiveTerm
+from dpmpb.control import Controller, MpcSpec
+from dpmpb.data import Normalizer
 from dpmpb.model import make_layout
+from dpmpb.objectives import objective_from_terms
 
 SUPPORTED = sys.platform == "linux" and platform.machine() == "x86_64" and shutil.which("g++") is not None
 needs_native = pytest.mark.skipif(not SUPPORTED, reason="the native kernels build on Linux x86-64 with g++")
@@ -31,7 +34,8 @@ LAYOUTS = {
 @needs_native
 def test_the_kernels_build_and_load_here():
     assert native.available()
-    assert native.threads() >= 1
+    default = 2 if (os.cpu_count() or 1) > 1 else 1
+    assert native.threads() == int(os.environ.get("DPMPB_THREADS", default))
 
 
 def _passes(layout_name, batch, steps):
@@ -117,6 +121,55 @@ def test_on_one_thread_they_compute_the_same(tmp_path):
     assert "6 passed" in done.stdout
 
 
+def _plans(native):
+    """A compiled STM optimisation `(s_t, u_init) -> Plan` on random weights: 6 candidates a forward pass (split between
+    every thread), then the backward pass of the best one (two threads), 4 epochs, all inside one call."""
+    cfg = synthetic.config(model={"units": LAYOUTS["panels"][0]["units"]})
+    layout = make_layout(cfg, ["q", "dq"])
+    params = network.init_params(jax.random.PRNGKey(5), layout)
+    norm = Normalizer(np.zeros(6, np.float32), np.ones(6, np.float32))
+    terms = [ObjectiveTerm(term="target", signal="q", ref=[0.4, -0.3]), ObjectiveTerm(term="smooth", signal="tau")]
+    objective = objective_from_terms(terms, cfg, ["q", "dq"], norm, 6)
+    spec = MpcSpec(layout, 6, 6, 4, 1.0, False, (-1.0, -1.0), (1.0, 1.0), native=native)
+    fp, state, refs = control.prepare(params, layout, native=native), network.zero_state(layout), objective.refs()
+    p, u_prev = jnp.array([0.2, -0.1]), jnp.zeros(2)
+    return jax.jit(lambda s_t, u0: control.stm_plan(fp, spec, objective, state, s_t, p, u0, u_prev, refs, 0))
+
+
+@needs_native
+def test_many_control_steps_in_a_row_compute_the_same():
+    """What a controller does, many times: in every epoch a batched forward (the candidates split between every
+    thread) right after the single-sequence backward (two threads). With more than two threads, the workers that sit
+    out a two-thread pass must not run part of the next pass twice, nor let the caller return before the others
+    have finished; the JAX path gives the reference."""
+    rng = np.random.default_rng(0)
+    problems = [(rng.normal(size=4), rng.uniform(-0.5, 0.5, (6, 2))) for _ in range(60)]
+    jax_plan, native_plan = _plans(False), _plans(True)
+    expected = [jax_plan(s, u) for s, u in problems]
+    assert sum(int(e.epochs) for e in expected) > 3 * len(problems)  # real epochs, not an early stop
+    for (s, u), want in zip(problems, expected, strict=True):
+        got = native_plan(s, u)
+        np.testing.assert_allclose(got.u_seq, want.u_seq, atol=2e-5)
+        np.testing.assert_allclose(got.losses, want.losses, rtol=2e-5, atol=1e-6)
+
+
+@needs_native
+@pytest.mark.parametrize("n_threads", [3, 4])
+def test_on_three_and_four_threads_they_compute_the_same(tmp_path, n_threads):
+    """DPMPB_THREADS=3 and 4 (read once per process, so in a child; more threads than this machine's cores is fine for
+    correctness): the control steps in a row above, and the kernels against the JAX passes."""
+    env = {**os.environ, "DPMPB_THREADS": str(n_threads)}
+    check = f"import dpmpb.native as n; assert n.threads() == {n_threads}, n.threads()"
+    subprocess.run([sys.executable, "-c", check], env=env, check=True)
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__, "-k",
+         "many_control_steps_in_a_row or (compute_what_the_jax_passes_compute and panels)"],
+        env=env, capture_output=True, text=True, cwd=tmp_path, timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
+    assert "7 passed" in done.stdout
+
+
 @needs_native
 def test_the_build_is_cached_and_leaves_no_partial_file(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
@@ -125,6 +178,54 @@ def test_the_build_is_cached_and_leaves_no_partial_file(tmp_path, monkeypatch):
     assert [p.name for p in first.parent.iterdir()] == [first.name]  # the temporary file was renamed, none left
     mtime = first.stat().st_mtime_ns
     assert native._build() == first and first.stat().st_mtime_ns == mtime  # not built again
+
+
+def _fake_compiler(tmp_path, body):
+    """An executable script standing in for the C++ compiler; it appends a line to `calls` every time it runs."""
+    path = tmp_path / "fake-cxx"
+    path.write_text(f"#!/bin/sh\necho run >> {tmp_path / 'calls'}\n{body}\n")
+    path.chmod(0o755)
+    return path
+
+
+def _calls(tmp_path):
+    calls = tmp_path / "calls"
+    return len(calls.read_text().splitlines()) if calls.exists() else 0
+
+
+def test_a_failed_build_is_remembered_with_the_compilers_output(tmp_path, monkeypatch, capfd):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setenv("CXX", str(_fake_compiler(tmp_path, "echo 'mpc.cc:1: error: no AVX here' >&2; exit 1")))
+    with pytest.raises(RuntimeError, match=r"building them failed: exit status 1.*compiler's output is in") as info:
+        native._build()
+    assert "building the controller's native kernels" in capfd.readouterr().err  # said before the wait, on stderr
+    (marker,) = (tmp_path / "cache" / "dpmpb" / "native").glob("*.failed")
+    assert "no AVX here" in marker.read_text() and str(marker) in str(info.value)
+    assert "DPMPB_NATIVE_REBUILD=1" in str(info.value)
+    # A new process (here: a new call) does not run the compiler again, and says where to read why.
+    with pytest.raises(RuntimeError, match=r"an earlier build of them failed.*" + str(marker)):
+        native._build()
+    assert _calls(tmp_path) == 1
+    monkeypatch.setenv("DPMPB_NATIVE_REBUILD", "1")  # asked to: it tries again
+    with pytest.raises(RuntimeError, match="building them failed"):
+        native._build()
+    assert _calls(tmp_path) == 2
+
+
+def test_a_compiler_that_hangs_is_stopped_and_remembered(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setenv("CXX", str(_fake_compiler(tmp_path, "exec sleep 60")))
+    monkeypatch.setenv("DPMPB_BUILD_TIMEOUT", "1")
+    start = time.monotonic()
+    with pytest.raises(RuntimeError, match=r"did not finish within 1 s \(DPMPB_BUILD_TIMEOUT\)"):
+        native._build()
+    assert time.monotonic() - start < 30
+    (marker,) = (tmp_path / "cache" / "dpmpb" / "native").glob("*.failed")
+    assert "did not finish within 1 s" in marker.read_text()
+    assert [p.name for p in marker.parent.iterdir()] == [marker.name]  # no partial library left
+    with pytest.raises(RuntimeError, match="an earlier build of them failed"):
+        native._build()
+    assert _calls(tmp_path) == 1
 
 
 @pytest.fixture
