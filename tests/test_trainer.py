@@ -6,7 +6,7 @@ import pytest
 from dpmpb import pbspace, synthetic
 from dpmpb.config import config_from_dict
 from dpmpb.data import Dataset, load_dataset, write_episode
-from dpmpb.errors import DpmpbError
+from dpmpb.errors import ConfigError, DpmpbError
 from dpmpb.losses import persistence_mse
 from dpmpb.online import fit_pb
 from dpmpb.progress import Reporter
@@ -184,6 +184,21 @@ def test_require_targets_stops_before_the_final_training(tmp_path):
     with pytest.raises(DpmpbError, match=r"require_targets.*\n.*control.objective\[0\] \(target noise\).*l_thre"):
         train(dataset, cfg, rep)
     assert [e for e in rep.events if e[0] == "train"] == [("train", "structure selection")]
+
+
+def test_train_keep_keeps_a_target_that_selection_would_drop(tmp_path):
+    cfg, dataset = noisy_sensor_data(tmp_path)
+    cfg.train.keep = ["noise"]
+    cfg.train.require_targets = True  # would stop if the target were left out
+    model = train(dataset, cfg, Recorder())
+    assert "noise" in model.outputs and model.losses["noise"] > cfg.train.l_thre  # kept, and its L_n still reported
+
+
+def test_train_keep_names_state_signals():
+    with pytest.raises(ConfigError, match=r"train.keep: unknown signal 'zmp'"):
+        synthetic.config(train={"keep": ["zmp"]})
+    with pytest.raises(ConfigError, match=r"train.keep: 'tau' is a control signal"):
+        synthetic.config(train={"keep": ["tau"]})
 
 
 def test_validation_split_is_stratified_and_keeps_every_class(syn_dataset):

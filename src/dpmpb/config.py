@@ -162,6 +162,10 @@ class TrainConfig(_Section):
     """`inferable: persistence`: a kept control signal's largest L_n relative to its persistence loss (on the
     synthetic robot, learned feedback policies measured 0.21 to 0.39 and a random walk of commands 1.3, where no
     network can beat 0.97; docs/architecture.md)."""
+    keep: list[str] = []
+    """State signals that structure selection always keeps in the output, whatever their L_n (their L_n is still
+    measured and reported). For a signal the task needs as a target (the ZMP of balance): a decision made before
+    training, so that a seed at which L_n lands above `l_thre` cannot take the target away."""
     require_targets: bool = False
     """Stop with an error, before the final training, when structure selection leaves out a signal that a term of
     control.objective or online.objective needs (false: a warning)."""
@@ -322,6 +326,14 @@ class Config(_Section):
         for section, terms in (("control", self.control.objective), ("online", self.online.objective)):
             for i, t in enumerate(terms):
                 _check_term(section, i, t, by_name, self.model.mean_variance)
+        for name in self.train.keep:
+            if name not in names:
+                raise ValueError(f"train.keep: unknown signal {name!r}; signals are {', '.join(names)}")
+            if by_name[name].kind != "state":
+                raise ValueError(
+                    f"train.keep: {name!r} is a control signal; keep lists state signals (for a CTM set "
+                    "train.structure: CTM)"
+                )
         if self.online.init not in ("mean", "zeros") and not CLASS_NAME.match(self.online.init):
             raise ValueError(f"online.init must be 'mean', 'zeros' or a class name, got {self.online.init!r}")
         if self.env is not None:

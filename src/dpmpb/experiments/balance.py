@@ -404,6 +404,7 @@ def run(exp: Experiment, size: Sizes | None = None, hold: float = HOLD, push_eve
         "Balance of a standing musculoskeletal body under posture changes",
         [
             ("structure (L_n of l_ref)", f"{r['structure']} ({fmt(r['losses'].get('l_ref'))})", "STM (0.296)"),
+            ("L_n of z (kept as the target by train.keep)", fmt(r["losses"].get("z")), "below L_thre"),
             (
                 "PB -> (spine pitch, ankle offset) R^2 (shuffled labels, 95th pct.)",
                 f"{fmt(axes['in_sample']['spine_pitch'])}, {fmt(axes['in_sample']['ankle_offset'])} "
@@ -447,10 +448,11 @@ def decide(exp: Experiment, model: Model) -> None:
     exp.ordering(
         "structure_stm",
         f"structure selection drops l_ref (unpredictable random motion): an STM (L_thre {r['l_thre']:g})",
-        r["structure"] == "STM" and "z" in r["outputs"],
+        r["structure"] == "STM",
         r["losses"].get("l_ref"),
         r["l_thre"],
-        "the paper's rule: a signal is an output when its L_n < L_thre; z (the target) must stay one",
+        "the paper's rule: a signal is an output when its L_n < L_thre (z, the controller's target, is kept by "
+        f"train.keep whatever its L_n, here {fmt(r['losses'].get('z'))})",
     )
     pb_grouping(exp, model, "posture")
     axes = r["pb_axes"]

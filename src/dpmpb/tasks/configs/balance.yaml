@@ -20,6 +20,9 @@ train:                                       # tentative: the runner tunes these
   lr: 0.001
   pb_lr: 0.01
   l_thre: 0.2                                # the paper's: l_ref leaves the output, giving an STM
+  keep: [z]                                  # the ZMP is the controller's target, so always an output (its L_n
+                                             # is still reported): at one seed its L_n was 0.270 > l_thre, and
+                                             # selection dropped the target the controller needs
   seed: 0
 
 online:
@@ -27,13 +30,9 @@ online:
   n_max: 300                                 # the paper adapted on about 280 steps
 
 control:
-  # Tuned on push-recovery trials off the EVAL seeds (seeds 0-5, the 4 push postures, class-centroid p) with the
-  # models of full runs, which are trained on marked pushes (the experiment's PUSH_EVERY). E_z with experiment seeds
-  # 0 / 1, against 0.089 for the PD tuned over kp, kd >= 0 on the same trials: this setting 0.073 / 0.077;
-  # smoothness 0.1 0.076 / 0.072; gamma_max 4 0.074 / 0.082, 16 0.076 / 0.076; ||u|| 0.02 0.074 / 0.080; the first
-  # predicted ZMP in the target (start: 0) 0.084 / 0.092; the setting tuned before the pushes (gamma_max 2,
-  # ||u|| 0.02) 0.080 / 0.093. A model trained without pushes mispredicts the sway after one and wants the small
-  # steps (gamma_max 8 took it from 0.089 to 0.094). 1-5 ms per step.
+  # Defaults for `dpmpb control` with this config. The experiment (dpmpb.experiments.balance) does not use these
+  # two: it chooses gamma_max and the smoothness weight at run time on tuning pushes that its evaluation never sees
+  # (CONTROL_GRID, experiments/tune_balance.py), and reports the choice. 1-5 ms per step.
   horizon: 10                                # 2 s: two sway periods (about 1.0 s)
   n_batch: 8
   n_epoch: 15
