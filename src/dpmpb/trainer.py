@@ -264,10 +264,10 @@ class Selection:
 def inferable(name: str, losses: dict[str, float], persistence: dict[str, float], config: Config) -> bool:
     """Whether structure selection keeps signal `name` in the output (`train.l_thre`, `train.inferable`).
 
-    A signal in `train.keep`: always. A state signal: `L_n < l_thre`. A control signal, under `inferable: persistence` (default): also `L_n <
-    persistence_ratio * persistence`, since a command that persistence already predicts (exploration by a random walk,
-    a command held for long) can be predicted by any network without it having learned a policy; under `threshold`,
-    the paper's `L_n < l_thre` alone.
+    A signal in `train.keep`: always. A state signal: `L_n < l_thre`. A control signal, under `inferable:
+    persistence` (default): also `L_n < persistence_ratio * persistence`, since a command that persistence already
+    predicts (exploration by a random walk, a command held for long) can be predicted by any network without it having
+    learned a policy; under `threshold`, the paper's `L_n < l_thre` alone.
     """
     t = config.train
     if name in t.keep:
@@ -339,7 +339,9 @@ def _select(data: _Prepared, config: Config, reporter: Reporter) -> Selection:
     kept = [n for n in names if inferable(n, losses, persistence, config)]
     for n in cfg.keep:
         if losses[n] >= cfg.l_thre:
-            reporter.info(f"{n!r} kept in the output by train.keep although its L_n {losses[n]:.3f} >= l_thre {cfg.l_thre}")
+            reporter.info(
+                f"{n!r} kept in the output by train.keep although its L_n {losses[n]:.3f} >= l_thre {cfg.l_thre}"
+            )
     if not any(config.signal(n).kind == "state" for n in kept):
         raise DpmpbError(
             f"structure selection kept no state signal (L_n: {_fmt(losses)}, l_thre {cfg.l_thre}); the data may "
