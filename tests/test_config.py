@@ -71,7 +71,7 @@ BAD = {
     "non-positive lr": (GOOD.replace("lr: 0.001", "lr: 0"), ["train.lr", "greater than 0"]),
     "bad kind": (
         GOOD.replace("kind: state, dim: 2}\n  - {name: dq", "kind: sensor, dim: 2}\n  - {name: dq"),
-        ["signals[0] (q).kind", "'state' or 'control'"],
+        ["signals[0] (q).kind", "'state', 'control' or 'image'"],
     ),
     "duplicate signal": (GOOD.replace("name: dq", "name: q"), ["unique", "q"]),
     "range length": (
@@ -90,6 +90,72 @@ BAD = {
         ["env.observation.q", "dim 2"],
     ),
 }
+
+
+IMAGE = """
+signals:
+  - {name: z, kind: image, size: [64, 64], latent: 16}
+  - {name: f, kind: state, dim: 2}
+  - {name: tau, kind: control, dim: 2, min: -1.0, max: 1.0}
+"""
+Z = "{name: z, kind: image, size: [64, 64], latent: 16}"
+BAD.update(
+    {
+        "image latent 0": (IMAGE.replace("latent: 16", "latent: 0"), ["signals[0] (z).latent", "greater than 0"]),
+        "image without latent": (IMAGE.replace(", latent: 16", ""), ["signals[0] (z)", "needs latent"]),
+        "image size of one value": (IMAGE.replace("[64, 64]", "[64]"), ["signals[0] (z)", "size: [height, width]"]),
+        "image size zero": (IMAGE.replace("[64, 64]", "[0, 64]"), ["signals[0] (z).size", "greater than 0"]),
+        "image size tiny": (IMAGE.replace("[64, 64]", "[2, 64]"), ["signals[0] (z)", "too small"]),
+        "image without size": (IMAGE.replace("size: [64, 64], ", ""), ["signals[0] (z)", "needs size"]),
+        "image unknown key": (IMAGE.replace("latent: 16", "latent: 16, chanels: 3"), ["(z).chanels", "'channels'"]),
+        "image channels": (IMAGE.replace("latent: 16", "latent: 16, channels: 4"), ["(z).channels", "1 or 3"]),
+        "image dim other than latent": (IMAGE.replace("latent: 16", "latent: 16, dim: 8"), ["(z)", "must equal"]),
+        "image with a range": (IMAGE.replace("latent: 16", "latent: 16, min: 0, max: 1"), ["(z)", "min does not"]),
+        "image as a control": (
+            IMAGE.replace(Z, "{name: z, kind: control, dim: 16, min: 0, max: 1, size: [64, 64], latent: 16}"),
+            ["signals[0] (z)", "cannot be a control signal"],
+        ),
+        "image fields on a state": (
+            IMAGE.replace("{name: f, kind: state, dim: 2}", "{name: f, kind: state, dim: 2, camera: cam}"),
+            ["signals[1] (f)", "camera apply to image signals only", "kind: image"],
+        ),
+        "image in env.observation": (
+            IMAGE + "env: {observation: {z: [0]}, action: {tau: [0, 1]}}\n",
+            ["env.observation.z", "image signal", "observation key 'camera'"],
+        ),
+        "image in env.action": (
+            IMAGE + "env: {observation: {f: [0, 1]}, action: {z: [0]}}\n",
+            ["env.action.z", "image signal"],
+        ),
+        "ref_image on a state signal": (
+            IMAGE + "control: {objective: [{term: target, signal: f, ref_image: goal.png}]}\n",
+            ["control.objective[0]", "ref_image", "image signal"],
+        ),
+        "ref_image on a smooth term": (
+            IMAGE + "control: {objective: [{term: smooth, signal: z, ref_image: goal.png}]}\n",
+            ["control.objective[0]", "ref_image", "'target' term"],
+        ),
+        "ref and ref_image": (
+            IMAGE + "control: {objective: [{term: target, signal: z, ref: 0.0, ref_image: goal.png}]}\n",
+            ["control.objective[0]", "not both"],
+        ),
+        "autoencoder unknown key": (IMAGE + "autoencoder: {epoch: 3}\n", ["autoencoder.epoch", "'epochs'"]),
+        "autoencoder zero width": (IMAGE + "autoencoder: {widths: [16, 0]}\n", ["autoencoder.widths", "than 0"]),
+    }
+)
+
+
+def test_an_image_signal_is_a_state_of_dimension_latent(tmp_path):
+    cfg = load_config(write(tmp_path, IMAGE))
+    assert [s.name for s in cfg.states] == ["z", "f"] and [s.name for s in cfg.numeric_states] == ["f"]
+    assert [s.name for s in cfg.images] == ["z"]
+    z = cfg.signal("z")
+    assert (z.dim, z.channels, z.camera, z.frame_shape) == (16, 3, "camera", (64, 64, 3))
+    assert (cfg.s_dim, cfg.u_dim) == (18, 2)
+    assert cfg.slices() == {"z": slice(0, 16), "f": slice(16, 18), "tau": slice(18, 20)}
+    assert z.column_names[:2] == ["z_0", "z_1"]
+    assert load_config(write(tmp_path, cfg.to_yaml())) == cfg  # the written form reads back the same
+    assert cfg.autoencoder.widths == [16, 32, 32, 32] and cfg.autoencoder.reuse is None
 
 
 @pytest.mark.parametrize("case", sorted(BAD))

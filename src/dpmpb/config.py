@@ -9,6 +9,10 @@ A minimal file names the signals; every other section has defaults::
     model: {pb_dim: 2, units: [32, 32, 32, 32, 32, 32, 32, 32], mean_variance: false}
     train: {n_step: 10, n_burn: 5, batch: 64, epochs: 100, lr: 0.001, l_thre: 0.3, seed: 0}
 
+A camera is an image signal, `{name: z, kind: image, size: [64, 64], latent: 16}`: its frames are encoded by the
+convolutional autoencoder (section `autoencoder`) into `latent` numbers, and from then on it is a state signal of
+dimension `latent` (`Config.states`, `s_dim`, `slices()` include it; its `dim` is its `latent`).
+
 `load_config` refuses an unknown key, a wrong type, a missing signal, a control signal without a range,
 `min >= max` or a non-positive size with a `ConfigError` that names the file and the field.
 """
@@ -39,21 +43,49 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True, validate_assignment=True)
 
 
+IMAGE_FIELDS = ("size", "latent", "channels", "camera")
+"""The fields that only an image signal takes."""
+DEFAULT_CAMERA = "camera"
+
+
 class Signal(_Section):
-    """A named group of dimensions: part of the state `s` or of the control input `u`."""
+    """A named group of dimensions: part of the state `s` or of the control input `u`, or a camera image."""
 
     name: str
     """Signal name, e.g. `q`; the data columns are `<name>_0 ... <name>_<dim-1>` unless `columns` is given."""
-    kind: Literal["state", "control"]
-    """`state` (sensed, part of s) or `control` (commanded, part of u)."""
+    kind: Literal["state", "control", "image"]
+    """`state` (sensed, part of s), `control` (commanded, part of u) or `image` (a camera's frames, part of s as their
+    autoencoder latent)."""
     dim: PositiveInt
-    """Number of dimensions."""
+    """Number of dimensions (an image signal: its `latent`, which it defaults to)."""
     min: float | list[float] | None = None
     """Lower bound of a control signal (one value or one per dimension), in the data's units. Required for control."""
     max: float | list[float] | None = None
     """Upper bound of a control signal (one value or one per dimension), in the data's units. Required for control."""
     columns: list[str] | None = None
     """Explicit column names in the episode files, `dim` of them, replacing `<name>_<i>`."""
+    size: list[PositiveInt] | None = None
+    """Image signals: `[height, width]` of the frames the autoencoder sees (other sizes on disk are resized)."""
+    latent: PositiveInt | None = None
+    """Image signals: dimension of the autoencoder's latent z, the signal's dimension in s."""
+    channels: Literal[1, 3] | None = None
+    """Image signals: 3 (RGB, the default) or 1 (grey)."""
+    camera: str | None = None
+    """Image signals: the key of the frame in a robot's observation (a Gymnasium dict observation), default
+    `camera`."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _image_defaults(cls, data: Any) -> Any:
+        # An image's dim is its latent: filled in here so that `dim` stays a required positive number for the others.
+        if isinstance(data, dict) and data.get("kind") == "image":
+            data = dict(data)
+            latent = data.get("latent")
+            if "dim" not in data:
+                data["dim"] = latent if isinstance(latent, int) and not isinstance(latent, bool) and latent > 0 else 1
+            data.setdefault("channels", 3)
+            data.setdefault("camera", DEFAULT_CAMERA)
+        return data
 
     @field_validator("name")
     @classmethod
@@ -64,6 +96,17 @@ class Signal(_Section):
 
     @model_validator(mode="after")
     def _shape(self) -> Signal:
+        if self.kind == "image":
+            self._check_image()
+        else:
+            given = [f for f in IMAGE_FIELDS if getattr(self, f) is not None]
+            if given:
+                what = (
+                    "an image is sensed, not commanded: it cannot be a control signal"
+                    if self.kind == "control"
+                    else "write kind: image for a camera signal"
+                )
+                raise ValueError(f"signal {self.name!r}: {', '.join(given)} apply to image signals only; {what}")
         if self.columns is not None and len(self.columns) != self.dim:
             raise ValueError(f"signal {self.name!r}: columns lists {len(self.columns)} names but dim is {self.dim}")
         for side in ("min", "max"):
@@ -83,6 +126,38 @@ class Signal(_Section):
                 i = bad[0]
                 raise ValueError(f"signal {self.name!r}: min must be < max (dimension {i}: {lo[i]} >= {hi[i]})")
         return self
+
+    def _check_image(self) -> None:
+        where = f"image signal {self.name!r}"
+        if self.latent is None:
+            raise ValueError(f"{where} needs latent: the dimension of its autoencoder's latent z (e.g. 16)")
+        if self.dim != self.latent:
+            raise ValueError(f"{where}: dim ({self.dim}) must equal latent ({self.latent}); leave dim out")
+        if self.size is None or len(self.size) != 2:
+            got = "nothing" if self.size is None else f"{len(self.size)} values"
+            raise ValueError(f"{where} needs size: [height, width] of its frames in pixels (e.g. [64, 64]), got {got}")
+        if min(self.size) < 4:
+            raise ValueError(f"{where}: size {self.size} is too small; frames need at least 4 x 4 pixels")
+        for field in ("min", "max", "columns"):
+            if getattr(self, field) is not None:
+                raise ValueError(
+                    f"{where}: {field} does not apply to an image (its frames are stored as an array or PNG files, "
+                    "SPEC section 11)"
+                )
+        if not self.camera:
+            raise ValueError(f"{where}: camera must name the observation key of its frames (default 'camera')")
+
+    @property
+    def is_image(self) -> bool:
+        """A camera signal: frames in the episodes, its autoencoder latent in s."""
+        return self.kind == "image"
+
+    @property
+    def frame_shape(self) -> tuple[int, int, int]:
+        """`(H, W, C)` of an image signal's frames after resizing."""
+        if self.size is None or self.channels is None:
+            raise ConfigError(f"signal {self.name!r} is not an image signal")
+        return (self.size[0], self.size[1], self.channels)
 
     @property
     def column_names(self) -> list[str]:
@@ -177,6 +252,9 @@ class ObjectiveTerm(_Section):
     ref: float | list[float] | list[list[float]] | None = None
     """Reference of a `target` term, in the data's units: a value, one per dimension, or a sequence (horizon x dim).
     Omitted: the caller sets it at every step (e.g. the initial state for grasp keeping)."""
+    ref_image: str | None = None
+    """Reference of a `target` term on an image signal, given as a picture (a PNG path, relative to the working
+    directory): encoded by the model's autoencoder into the latent reference."""
     above: float = 1.0
     """Asymmetric weight where the prediction is above the reference (target terms)."""
     below: float = 1.0
@@ -273,6 +351,22 @@ class EnvConfig(_Section):
     """Control period in seconds (default: the environment's own step)."""
 
 
+class AutoencoderConfig(_Section):
+    """The convolutional autoencoder of the image signals (SPEC section 11), trained by `dpmpb train` first."""
+
+    widths: list[PositiveInt] = Field(default_factory=lambda: [16, 32, 32, 32])
+    """Output channels of the encoder's 3x3 stride-2 convolutions (each halves the frame); the decoder mirrors them."""
+    epochs: PositiveInt = 20
+    """Passes over the training episodes' frames."""
+    batch: PositiveInt = 8
+    """Frames per minibatch (small batches converged in fewer epochs at the same cost per frame on a CPU)."""
+    lr: PositiveFloat = 5e-3
+    """Adam learning rate."""
+    reuse: str | None = None
+    """A model file whose trained autoencoder(s) to reuse instead of training one (`dpmpb train --autoencoder`);
+    a path relative to the working directory. Its frame size, channels and latent must match the signal's."""
+
+
 class Config(_Section):
     """A whole dpmpb configuration."""
 
@@ -290,6 +384,8 @@ class Config(_Section):
     """Anomaly Detector."""
     env: EnvConfig | None = None
     """Gymnasium environment mapping (for `control`, `collect`)."""
+    autoencoder: AutoencoderConfig = Field(default_factory=AutoencoderConfig)
+    """Convolutional autoencoder of the image signals (ignored without one)."""
 
     @model_validator(mode="after")
     def _consistent(self) -> Config:
@@ -297,8 +393,8 @@ class Config(_Section):
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ValueError(f"signal names must be unique; repeated: {', '.join(dup)}")
-        if not any(s.kind == "state" for s in self.signals):
-            raise ValueError("at least one signal must be of kind 'state'")
+        if not any(s.kind in ("state", "image") for s in self.signals):
+            raise ValueError("at least one signal must be of kind 'state' (or 'image')")
         if not any(s.kind == "control" for s in self.signals):
             raise ValueError("at least one signal must be of kind 'control'")
         columns = [c for s in self.signals for c in s.column_names]
@@ -317,6 +413,11 @@ class Config(_Section):
                     if name not in by_name:
                         raise ValueError(f"env.{side}: unknown signal {name!r}; signals are {', '.join(names)}")
                     sig = by_name[name]
+                    if sig.is_image:
+                        raise ValueError(
+                            f"env.{side}.{name}: {name!r} is an image signal; its frames come from the observation "
+                            f"key {sig.camera!r} (the signal's camera:), not from {side} indices"
+                        )
                     if sig.kind != kind:
                         raise ValueError(f"env.{side}.{name}: signal {name!r} is a {sig.kind} signal, not {kind}")
                     if len(idx) != sig.dim:
@@ -333,7 +434,17 @@ class Config(_Section):
 
     @property
     def states(self) -> list[Signal]:
-        """State signals, in config order."""
+        """State signals, image signals among them (as their latent), in config order."""
+        return [s for s in self.signals if s.kind in ("state", "image")]
+
+    @property
+    def images(self) -> list[Signal]:
+        """Image signals, in config order."""
+        return [s for s in self.signals if s.is_image]
+
+    @property
+    def numeric_states(self) -> list[Signal]:
+        """State signals that are not images: what a robot's observation vector holds, in config order."""
         return [s for s in self.signals if s.kind == "state"]
 
     @property
@@ -374,12 +485,17 @@ def _check_term(section: str, i: int, t: ObjectiveTerm, by_name: dict[str, Signa
     if t.signal not in by_name:
         raise ValueError(f"{where}: unknown signal {t.signal!r}; signals are {', '.join(by_name)}")
     sig = by_name[t.signal]
+    if t.ref_image is not None:
+        if t.term != "target" or not sig.is_image:
+            raise ValueError(f"{where}: ref_image is the reference of a 'target' term on an image signal")
+        if t.ref is not None:
+            raise ValueError(f"{where}: give ref or ref_image, not both")
     if t.dims is not None and len(t.dims) != sig.dim:
         raise ValueError(f"{where}: dims has {len(t.dims)} weights but signal {sig.name!r} has dim {sig.dim}")
     if t.term == "variance":
         if not mean_variance:
             raise ValueError(f"{where}: a 'variance' term needs model.mean_variance: true")
-        if sig.kind != "state":
+        if sig.kind == "control":
             raise ValueError(f"{where}: a 'variance' term applies to a state signal, {sig.name!r} is a control")
     if t.term != "target" and t.ref is not None:
         raise ValueError(f"{where}: only 'target' terms take a ref")
@@ -431,6 +547,7 @@ _SECTIONS = {
     "control": ControlConfig,
     "anomaly": AnomalyConfig,
     "env": EnvConfig,
+    "autoencoder": AutoencoderConfig,
     "signals": Signal,
     "objective": ObjectiveTerm,
 }

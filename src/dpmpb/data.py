@@ -10,19 +10,27 @@ cannot see and so cannot predict (a push on the robot, a collision, a person's h
 out every window that would have to predict such a row (`trainer.window_index`); a window whose observed burn-in
 contains it is kept, so the model still learns what follows a disturbance. Anomaly calibration leaves out the
 errors of such a row and of the n_burn rows after it.
+
+An image signal (SPEC section 11) has no columns: its frames are an array in the `.npz` file or a folder of PNG files
+beside a `.csv` / `.parquet` file (`dpmpb.frames`). `load_episode` checks them and keeps them on disk
+(`Episode.frames`); its latent columns in `x` are filled by encoding them with the signal's autoencoder (`encoders`,
+e.g. `model.autoencoders`) and are NaN until then (the trainer encodes after training the autoencoder).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from dpmpb import frames as framefiles
 from dpmpb.config import CLASS_NAME, Config
 from dpmpb.errors import DataError
 from dpmpb.fileio import atomic_write
+from dpmpb.frames import FrameEncoder, Frames
 
 EPISODE_SUFFIXES = (".csv", ".parquet", ".npz")
 DISTURBED = "disturbed"
@@ -41,6 +49,8 @@ class Episode:
     path: Path | None = None
     disturbed: np.ndarray | None = None
     """`(T,)` bool: rows moved by a disturbance the model cannot see (the file's `disturbed` column), or None."""
+    frames: Mapping[str, Frames] = field(default_factory=dict)
+    """Image signal -> its frames, on disk, read on demand (`Frames.chunks`)."""
 
     def __len__(self) -> int:
         return int(self.x.shape[0])
@@ -73,14 +83,16 @@ def min_length(config: Config) -> int:
 
 
 # -- reading ---------------------------------------------------------------------------------------------
-def read_table(path: Path) -> dict[str, np.ndarray]:
-    """Column name -> 1-D array, as stored (numeric or not)."""
+def read_table(path: Path, skip: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Column name -> 1-D array, as stored (numeric or not); `.npz` arrays named in `skip` (frames) are not read."""
     suffix = path.suffix.lower()
     try:
         if suffix == ".npz":
             with np.load(path, allow_pickle=False) as z:
                 out: dict[str, np.ndarray] = {}
                 for key in z.files:
+                    if key in skip:
+                        continue
                     arr = z[key]
                     if arr.ndim == 2:  # one array per signal, (T, dim)
                         for i in range(arr.shape[1]):
@@ -140,20 +152,30 @@ def _numeric(path: Path, column: str, values: np.ndarray) -> np.ndarray:
     return arr
 
 
-def load_episode(path: str | Path, config: Config, cls: str | None = None, min_rows: int | None = None) -> Episode:
+def load_episode(
+    path: str | Path,
+    config: Config,
+    cls: str | None = None,
+    min_rows: int | None = None,
+    encoders: Mapping[str, FrameEncoder] | None = None,
+) -> Episode:
     """Read one episode file; the class defaults to the name of its folder.
 
     Raises a `DataError` naming the file and column for a missing column, a non-numeric or non-finite value,
-    or an episode shorter than `min_rows` (default: one training window).
+    or an episode shorter than `min_rows` (default: one training window), and naming the file and frame for bad
+    frames of an image signal. `encoders` (image signal -> autoencoder, e.g. `model.autoencoders`) fill the image
+    signals' latent columns; without them they stay NaN.
     """
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: episode file not found")
     if path.suffix.lower() not in EPISODE_SUFFIXES:
         raise DataError(f"{path}: unsupported episode format {path.suffix!r}; use .csv, .parquet or .npz")
-    table = read_table(path)
+    table = read_table(path, skip=tuple(s.name for s in config.images))
     columns = []
     for sig in config.ordered:
+        if sig.is_image:
+            continue
         for col in sig.column_names:
             if col not in table:
                 import difflib
@@ -169,6 +191,14 @@ def load_episode(path: str | Path, config: Config, cls: str | None = None, min_r
     if len(lengths) > 1:
         raise DataError(f"{path}: columns have different lengths {sorted(lengths)}")
     x = np.stack(columns, axis=1) if columns else np.zeros((0, 0))
+    frames = {}
+    if config.images:  # latent columns of the image signals, NaN until their frames are encoded
+        rows = len(x)
+        frames = {s.name: framefiles.open_frames(path, s, rows) for s in config.images}
+        sl = config.slices()
+        full = np.full((rows, config.s_dim + config.u_dim), np.nan)
+        full[:, [i for s in config.ordered if not s.is_image for i in range(sl[s.name].start, sl[s.name].stop)]] = x
+        x = full
     need = min_length(config) if min_rows is None else min_rows
     if len(x) < need:
         raise DataError(
@@ -188,11 +218,31 @@ def load_episode(path: str | Path, config: Config, cls: str | None = None, min_r
         if len(flags) != len(x):
             raise DataError(f"{path}: column {DISTURBED!r} has {len(flags)} rows, the signals {len(x)}")
         disturbed = flags.astype(bool)
-    return Episode(name=f"{cls}/{path.stem}", cls=cls, x=x, path=path, disturbed=disturbed)
+    episode = Episode(name=f"{cls}/{path.stem}", cls=cls, x=x, path=path, disturbed=disturbed, frames=frames)
+    return episode if encoders is None else encode_frames(episode, config, encoders)
 
 
-def load_dataset(root: str | Path, config: Config) -> Dataset:
-    """Read `root/<class>/<episode>.{csv,parquet,npz}`; classes and episodes sorted by name."""
+def encode_frames(episode: Episode, config: Config, encoders: Mapping[str, FrameEncoder]) -> Episode:
+    """`episode` with each image signal's latent columns filled by encoding its frames with `encoders[signal]`."""
+    if not config.images:
+        return episode
+    x = episode.x.copy()
+    sl = config.slices()
+    for sig in config.images:
+        if sig.name not in encoders:
+            raise DataError(
+                f"{episode.path or episode.name}: no autoencoder for image signal {sig.name!r}; train a model on "
+                "frames first (dpmpb train) and load episodes with its autoencoders"
+            )
+        x[:, sl[sig.name]] = encoders[sig.name].encode_frames(episode.frames[sig.name])
+    return replace(episode, x=x)
+
+
+def load_dataset(root: str | Path, config: Config, encoders: Mapping[str, FrameEncoder] | None = None) -> Dataset:
+    """Read `root/<class>/<episode>.{csv,parquet,npz}`; classes and episodes sorted by name.
+
+    `encoders`: as `load_episode`.
+    """
     root = Path(root)
     if not root.exists():
         raise DataError(f"{root}: dataset folder not found")
@@ -210,18 +260,18 @@ def load_dataset(root: str | Path, config: Config) -> Dataset:
         files = sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in EPISODE_SUFFIXES)
         if not files:
             raise DataError(f"{d}: empty class folder: no .csv, .parquet or .npz episodes; remove it or add episodes")
-        episodes.extend(load_episode(f, config, cls=d.name) for f in files)
+        episodes.extend(load_episode(f, config, cls=d.name, encoders=encoders) for f in files)
     return Dataset(episodes)
 
 
 # -- writing ---------------------------------------------------------------------------------------------
 def episode_columns(config: Config) -> list[str]:
-    """Column names of `x`, in order."""
+    """Column names of `x`, in order (an image signal's are its latent's, `z_0 ...`, which files do not hold)."""
     return [c for s in config.ordered for c in s.column_names]
 
 
 def write_table(path: str | Path, columns: dict[str, np.ndarray]) -> None:
-    """Write named 1-D columns as .csv, .parquet or .npz (by suffix), atomically."""
+    """Write named 1-D columns as .csv, .parquet or .npz (by suffix), atomically (.npz: any array, e.g. frames)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in EPISODE_SUFFIXES:
@@ -247,14 +297,37 @@ def write_table(path: str | Path, columns: dict[str, np.ndarray]) -> None:
     atomic_write(path, write)
 
 
-def write_episode(path: str | Path, x: np.ndarray, config: Config, extra: dict[str, np.ndarray] | None = None) -> None:
-    """Write `x` `(T, S + U)` with the config's column names (plus `extra` columns), atomically."""
+def write_episode(
+    path: str | Path,
+    x: np.ndarray,
+    config: Config,
+    extra: dict[str, np.ndarray] | None = None,
+    frames: Mapping[str, np.ndarray] | None = None,
+) -> None:
+    """Write `x` `(T, S + U)` with the config's column names (plus `extra` columns), atomically.
+
+    `frames`: image signal -> `(T, H, W, C)` uint8, written in SPEC section 11's layout for the suffix (an array in
+    the `.npz`; a PNG folder beside a `.csv` / `.parquet`, written first). The image signals' latent columns of `x`
+    are not written: the frames are the data.
+    """
+    path = Path(path)
     names = episode_columns(config)
     x = np.asarray(x, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] != len(names):
         raise DataError(f"{path}: expected x of shape (T, {len(names)}), got {x.shape}")
-    columns = {n: x[:, i] for i, n in enumerate(names)}
+    latent = {c for s in config.images for c in s.column_names}
+    columns = {n: x[:, i] for i, n in enumerate(names) if n not in latent}
     columns.update(extra or {})
+    given = dict(frames or {})
+    missing = [s.name for s in config.images if s.name not in given]
+    if missing:
+        raise DataError(f"{path}: no frames given for image signal(s) {', '.join(missing)}")
+    for sig in config.images:
+        arr = framefiles.check_frames(given[sig.name], sig, len(x), str(path))
+        if path.suffix.lower() == ".npz":
+            columns[sig.name] = arr
+        else:
+            framefiles.write_png_folder(framefiles.frame_folder(path, sig.name), arr)
     write_table(path, columns)
 
 
@@ -270,6 +343,8 @@ class Normalizer:
     def fit(cls, dataset: Dataset, config: Config) -> Normalizer:
         """Mean and std over all rows; each std floored at `std_floor` x the largest std of its signal."""
         x = np.concatenate([e.x for e in dataset.episodes])
+        if not np.isfinite(x).all():
+            _not_finite(x)
         mean, std = x.mean(0), x.std(0)
         for sl in config.slices().values():
             top = std[sl].max()
@@ -279,9 +354,22 @@ class Normalizer:
     def encode(self, x: np.ndarray) -> np.ndarray:
         """Data units -> normalised units (last axis = the x dimensions or a prefix of them)."""
         d = x.shape[-1]
-        return ((x - self.mean[:d]) / self.std[:d]).astype(np.float32)
+        z = ((x - self.mean[:d]) / self.std[:d]).astype(np.float32)
+        if not np.isfinite(z).all():
+            _not_finite(x)
+        return z
 
     def decode(self, z: np.ndarray) -> np.ndarray:
         """Normalised units -> data units."""
         d = z.shape[-1]
         return z * self.std[:d] + self.mean[:d]
+
+
+def _not_finite(x: np.ndarray) -> None:
+    # Values are checked finite when read, so this is an image signal's latent before its frames were encoded.
+    cols = np.flatnonzero(~np.isfinite(np.reshape(x, (-1, x.shape[-1]))).any(0))
+    raise DataError(
+        f"x has non-finite values in dimension(s) {cols.tolist()[:8]}: an image signal's latent columns are filled "
+        "by encoding its frames; load the episodes with the model's autoencoders "
+        "(load_episode(path, model.config, encoders=model.autoencoders))"
+    )

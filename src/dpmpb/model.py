@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dpmpb import network, pbspace
+from dpmpb.autoencoder import Autoencoder
 from dpmpb.config import Config
 from dpmpb.data import Normalizer
 from dpmpb.errors import DpmpbError
@@ -67,6 +68,9 @@ class Model:
     """Training figures: final_loss, val_loss, no_change_loss, pb_consistency, validation episodes."""
     anomaly: dict[str, np.ndarray] = field(default_factory=dict)
     """Anomaly-detector statistics (`mu`, `sigma`, `threshold`, per signal), empty until calibrated."""
+    autoencoders: dict[str, Autoencoder] = field(default_factory=dict)
+    """Image signal -> the autoencoder that turns its frames into its latent (SPEC section 11); empty without one.
+    Pass it to `load_episode(..., encoders=model.autoencoders)`."""
 
     @property
     def layout(self) -> Layout:

@@ -127,4 +127,8 @@ class Reporter:
             ("silhouette", "PB silhouette"),
         ):
             t.add_row(label, "n/a" if cons[k] is None else f"{cons[k]:.3f}")
+        for name, ae in model.autoencoders.items():
+            if "val_mse" in ae.report:
+                t.add_row(f"autoencoder {name}: validation reconstruction MSE", f"{ae.report['val_mse']:.5f}")
+                t.add_row(f"autoencoder {name}: MSE of the mean frame", f"{ae.report['mean_frame_mse']:.5f}")
         self.table(t)

@@ -6,6 +6,12 @@ uniformly at every step (so the data call for an STM); with `policy="feedback"` 
 state (a limit-cycle controller, so the data call for a CTM). Used by the tests, the examples and the quick start::
 
     dpmpb synthetic data/ --config config.yaml && dpmpb train config.yaml data/ -o model.safetensors
+
+A robot seen only through a camera (`make_image_dataset`, `image_config`, `CameraPlantEnv`): the mass moves in a
+viscous fluid, `c q' = tau - k q - k3 q^3`, so that one frame shows its whole state; the condition is the drag `c`
+(`DRAGS`). Each row's frame shows the mass as a bright blob at `q` on a dark canvas (`render_frame`); the only state
+signal is the image `z`, and the condition must be told from how fast the blob follows the force. (The point mass
+above would need its velocity inferred from a few frames, a harder problem than the images' plumbing.)
 """
 
 from __future__ import annotations
@@ -116,6 +122,77 @@ def make_dataset(
     return root
 
 
+VIEW = 1.0
+"""Half-width of the camera's view in q units: q in [-VIEW, VIEW] spans the canvas."""
+
+
+def render_frame(q: np.ndarray, size: int = 64) -> np.ndarray:
+    """The camera's view of the mass at `q` `(2,)`: a bright Gaussian blob on a dark canvas, `(size, size, 3)` uint8.
+
+    `q[0]` moves the blob right, `q[1]` up; the blob's std is `size / 12` pixels.
+    """
+    centre = (np.asarray(q, np.float64)[:2] / VIEW * 0.5 + 0.5) * (size - 1)
+    grid = np.arange(size)
+    sigma = size / 12
+    blob = np.exp(-0.5 * ((grid[None, :] - centre[0]) ** 2 + (grid[::-1, None] - centre[1]) ** 2) / sigma**2)
+    colour = np.array([250.0, 190.0, 60.0])
+    frame = 25.0 + blob[..., None] * (colour - 25.0)
+    return np.clip(np.rint(frame), 0, 255).astype(np.uint8)
+
+
+DRAGS = {"c0.5": 0.5, "c1": 1.0, "c2": 2.0}
+"""The camera plant's conditions: class name -> drag `c` (the time constant of following a force, with `k = 1`)."""
+HOLD = 0.2
+"""Random motion of the camera plant: a new uniform force draw with this probability per step (held otherwise)."""
+
+
+def drag_step(q: np.ndarray, tau: np.ndarray, drag: float) -> np.ndarray:
+    """Advance the camera plant `c q' = tau - k q - k3 q^3` by one period `DT` under the force `tau` (clipped)."""
+    tau = np.clip(tau, -1.0, 1.0)
+    h = DT / 10
+    for _ in range(10):
+        q = q + h * (tau - K * q - K3 * q**3) / drag
+    return q
+
+
+def image_rollout(
+    drag: float, steps: int, rng: np.random.Generator, size: int = 64
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One episode of the camera plant under held random forces: (q `(T, 2)`, tau `(T, 2)`, frames `(T, H, W, 3)`)."""
+    q, tau = rng.uniform(-0.5, 0.5, 2), rng.uniform(-1.0, 1.0, 2)
+    qs, taus = [], []
+    for _ in range(steps):
+        if rng.random() < HOLD:
+            tau = rng.uniform(-1.0, 1.0, 2)
+        qs.append(q)
+        taus.append(tau)
+        q = drag_step(q, tau, drag)
+    qs = np.asarray(qs)
+    return qs, np.asarray(taus), np.stack([render_frame(r, size) for r in qs])
+
+
+def make_image_dataset(
+    root: str | Path,
+    drags: dict[str, float] | None = None,
+    episodes: int = 4,
+    steps: int = 150,
+    size: int = 64,
+    latent: int = 4,
+    seed: int = 0,
+    suffix: str = ".npz",
+) -> Path:
+    """Write the camera plant's episodes `root/<class>/ep<i>.npz` (or `.csv` / `.parquet` with PNG folders)."""
+    root = Path(root)
+    cfg = image_config(size=size, latent=latent)
+    rng = np.random.default_rng(seed)
+    for name, drag in (drags or DRAGS).items():
+        for i in range(episodes):
+            _, tau, frames = image_rollout(drag, steps, rng, size)
+            x = np.concatenate([np.full((steps, latent), np.nan), tau], axis=1)
+            write_episode(root / name / f"ep{i:02d}{suffix}", x, cfg, frames={"z": frames})
+    return root
+
+
 class PointMassEnv(gymnasium.Env):
     """The synthetic robot as a Gymnasium environment: observation (q, dq) with sensor noise, action tau."""
 
@@ -165,6 +242,57 @@ def make(condition: str = "m1", **kwargs) -> PointMassEnv:
     return PointMassEnv(condition, **kwargs)
 
 
+class CameraPlantEnv(gymnasium.Env):
+    """The camera plant as a Gymnasium environment, seen only through its camera; action tau `(2,)`.
+
+    `frames="observation"` (default): a dict observation `{"state": (0,) float32, "camera": (H, W, 3) uint8}`, the
+    convention of dpmpb's image robots; `frames="render"`: an empty `(0,)` observation, the frame only from
+    `render()` (make it with `render_mode="rgb_array"`), as a plain Gymnasium env gives it.
+    """
+
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, condition: str = "c1", size: int = 64, frames: str = "observation", render_mode=None):
+        if condition not in DRAGS:
+            raise ConfigError(f"unknown condition {condition!r}; conditions are {', '.join(DRAGS)}")
+        if frames not in ("observation", "render"):
+            raise ValueError(f"frames must be 'observation' or 'render', got {frames!r}")
+        self.condition, self.drag, self.size, self.frames = condition, DRAGS[condition], size, frames
+        self.render_mode, self.dt = render_mode, DT
+        state = gymnasium.spaces.Box(-np.inf, np.inf, (0,), np.float32)
+        camera = gymnasium.spaces.Box(0, 255, (size, size, 3), np.uint8)
+        self.observation_space = (
+            gymnasium.spaces.Dict({"state": state, "camera": camera}) if frames == "observation" else state
+        )
+        self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float64)
+        self.q = np.zeros(2)
+
+    def _obs(self):
+        if self.frames == "render":
+            return np.zeros(0, np.float32)
+        return {"state": np.zeros(0, np.float32), "camera": render_frame(self.q, self.size)}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start at a random position (`options={"q": [..]}` sets it)."""
+        super().reset(seed=seed)
+        self.q = np.asarray((options or {}).get("q", self.np_random.uniform(-0.5, 0.5, 2)), float)
+        return self._obs(), {"condition": self.condition, "q": self.q.copy()}
+
+    def step(self, action):
+        """Apply the force for one period."""
+        self.q = drag_step(self.q, np.asarray(action, float), self.drag)
+        return self._obs(), 0.0, False, False, {"condition": self.condition, "q": self.q.copy()}
+
+    def render(self):
+        """The camera's frame in `rgb_array` mode; None otherwise."""
+        return render_frame(self.q, self.size) if self.render_mode == "rgb_array" else None
+
+
+def make_camera(condition: str = "c1", **kwargs) -> CameraPlantEnv:
+    """A new `CameraPlantEnv` in `condition` (a class name of `DRAGS`)."""
+    return CameraPlantEnv(condition, **kwargs)
+
+
 CONFIG = {
     "signals": [
         {"name": "q", "kind": "state", "dim": 2},
@@ -186,7 +314,30 @@ CONFIG = {
 
 def config(**sections: dict) -> Config:
     """The synthetic robot's config; keyword arguments update whole sections' fields (e.g. `train={"epochs": 5}`)."""
-    raw = {k: (dict(v) if isinstance(v, dict) else list(v)) for k, v in CONFIG.items()}
+    return _config(CONFIG, sections)
+
+
+IMAGE_CONFIG = {
+    "signals": [
+        {"name": "z", "kind": "image", "size": [64, 64], "latent": 4},
+        {"name": "tau", "kind": "control", "dim": 2, "min": -1.0, "max": 1.0},
+    ],
+    "model": {"pb_dim": 2, "units": [32, 32, 32, 32, 32, 32, 32, 32], "mean_variance": False},
+    "train": {"n_step": 10, "n_burn": 5, "batch": 64, "epochs": 60, "lr": 0.003, "l_thre": 0.3, "seed": 0},
+    "autoencoder": {"epochs": 10},
+    "env": {"observation": {}, "action": {"tau": [0, 1]}, "entry": "dpmpb.synthetic:make_camera"},
+}
+
+
+def image_config(size: int = 64, latent: int = 4, **sections: dict) -> Config:
+    """The synthetic robot seen only through its camera: image signal `z` (`size` x `size`, `latent`) and `tau`."""
+    raw = {k: (dict(v) if isinstance(v, dict) else list(v)) for k, v in IMAGE_CONFIG.items()}
+    raw["signals"] = [dict(raw["signals"][0], size=[size, size], latent=latent), raw["signals"][1]]
+    return _config(raw, sections)
+
+
+def _config(base: dict, sections: dict) -> Config:
+    raw = {k: (dict(v) if isinstance(v, dict) else list(v)) for k, v in base.items()}
     for name, values in sections.items():
         raw[name] = {**raw.get(name, {}), **values}
     return config_from_dict(raw, "dpmpb.synthetic")

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from dpmpb import network, pbspace
+from dpmpb import images, network, pbspace
 from dpmpb.config import Config
 from dpmpb.data import Dataset, Normalizer
 from dpmpb.errors import DpmpbError
@@ -303,6 +303,8 @@ def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) ->
     if not dataset.episodes:
         raise DpmpbError("no episodes to train on")
     train_idx, val_idx = split_validation(dataset, cfg.val_fraction, cfg.seed)
+    # Image signals (SPEC 11): their autoencoders first, on the same split, then every episode with its latents.
+    autoencoders, dataset = images.prepare(dataset, config, train_idx, val_idx, reporter)
     train_ds, val_ds = dataset.subset(train_idx), dataset.subset(val_idx)
     normalizer = Normalizer.fit(train_ds, config)
     x, index = dataset_windows(train_ds, normalizer, config, cfg.stride)
@@ -372,6 +374,7 @@ def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) ->
         outputs=[s.name for s in config.ordered if s.name in kept],
         losses=losses,
         report=report,
+        autoencoders=autoencoders,
     )
     from dpmpb.anomaly import AnomalyDetector
 
