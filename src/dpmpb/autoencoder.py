@@ -77,6 +77,17 @@ class AELayout:
         h, w = self.levels[-1]
         return h * w * self.widths[-1]
 
+    def mismatch(self, signal: Signal) -> str | None:
+        """Why an autoencoder of this layout cannot encode `signal`'s frames, or None when it can."""
+        h, w, c = signal.frame_shape
+        mine = (*self.size, self.channels, self.latent)
+        if mine != (h, w, c, signal.latent):
+            return (
+                f"it encodes {mine[0]} x {mine[1]} x {mine[2]} frames into {mine[3]} latents, the signal "
+                f"{signal.name!r} has size [{h}, {w}], channels {c}, latent {signal.latent}"
+            )
+        return None
+
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form (the model file's metadata)."""
         return {"size": list(self.size), "channels": self.channels, "latent": self.latent, "widths": list(self.widths)}
@@ -214,17 +225,6 @@ class Autoencoder:
         """Latents `(T, latent)` of an episode's frames, read from disk one chunk at a time."""
         parts = [self.encode(chunk) for chunk in frames.chunks()]
         return np.concatenate(parts) if parts else np.zeros((0, self.layout.latent), np.float32)
-
-    def fits(self, signal: Signal) -> str | None:
-        """Why this autoencoder cannot encode `signal`'s frames, or None when it can."""
-        h, w, c = signal.frame_shape
-        mine = (*self.layout.size, self.layout.channels, self.layout.latent)
-        if mine != (h, w, c, signal.latent):
-            return (
-                f"it encodes {mine[0]} x {mine[1]} x {mine[2]} frames into {mine[3]} latents, the signal "
-                f"{signal.name!r} has size [{h}, {w}], channels {c}, latent {signal.latent}"
-            )
-        return None
 
 
 @dataclass(frozen=True)

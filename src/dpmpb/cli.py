@@ -75,9 +75,20 @@ def train(
     epochs: Annotated[int | None, typer.Option(help="Override train.epochs.", min=1)] = None,
     seed: Annotated[int | None, typer.Option(help="Override train.seed.")] = None,
     plot: Annotated[Path | None, typer.Option(help="Also write the PB map to this PNG.")] = None,
+    autoencoder: Annotated[
+        Path | None,
+        typer.Option("--autoencoder", help="Reuse this model file's autoencoder(s) (sets autoencoder.reuse)."),
+    ] = None,
+    ae_plot: Annotated[
+        Path | None,
+        typer.Option(help="Image signals: PNG, validation frames above reconstructions (default: MODEL.ae.png)."),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Train a DPMPB on recorded episodes: structure selection, W and p_k jointly, PB self-organisation check."""
+    """Train a DPMPB on recorded episodes: structure selection, W and p_k jointly, PB self-organisation check.
+
+    With image signals, their autoencoder is trained (or reused) first, on the same training episodes.
+    """
     from dpmpb.config import load_config
     from dpmpb.data import load_dataset
     from dpmpb.modelfile import save_model
@@ -88,6 +99,8 @@ def train(
         cfg.train.epochs = epochs
     if seed is not None:
         cfg.train.seed = seed
+    if autoencoder is not None:
+        cfg.autoencoder.reuse = str(autoencoder)
     dataset = load_dataset(data, cfg)
     rep = _reporter(as_json)
     model = run_train(dataset, cfg, rep)
@@ -96,6 +109,9 @@ def train(
     if plot is not None:
         _plot_pb(model, plot)
         rep.info(f"PB map written to {plot}")
+    ae_png = _plot_autoencoders(model, ae_plot or output.with_suffix(".ae.png"))
+    if ae_png is not None:
+        rep.info(f"autoencoder frames and reconstructions written to {ae_png}")
     if as_json:
         r = model.report
         _emit(
@@ -108,10 +124,35 @@ def train(
                 "no_change_loss": r.get("no_change_loss"),
                 "classes": model.classes,
                 "pb_consistency": r["pb_consistency"],
+                "autoencoders": _ae_figures(model),
                 "warnings": rep.warnings,
                 "model": str(output),
             }
         )
+
+
+def _ae_figures(model) -> dict[str, dict]:
+    """Image signal -> its autoencoder's layout and reconstruction figures (no per-epoch history)."""
+    return {
+        name: {"layout": ae.layout.as_dict(), **{k: v for k, v in ae.report.items() if k != "history"}}
+        for name, ae in model.autoencoders.items()
+    }
+
+
+def _plot_autoencoders(model, path: Path) -> Path | None:
+    """`ae.png`: for each image signal, validation frames above their reconstructions; None without samples."""
+    from dpmpb.plots import plot_frames
+
+    rows, figures = [], []
+    for name, ae in model.autoencoders.items():
+        if ae.sample is None or not len(ae.sample):
+            continue
+        rows += [(f"{name}: frames", ae.sample), (f"{name}: reconstructed", ae.decode(ae.encode(ae.sample)))]
+        if "val_mse" in ae.report:
+            figures.append(f"{name}: MSE {ae.report['val_mse']:.4f}, mean frame {ae.report['mean_frame_mse']:.4f}")
+    if not rows:
+        return None
+    return plot_frames(rows, path, title="validation frames and their reconstructions; " + "; ".join(figures))
 
 
 @app.command()
@@ -140,6 +181,7 @@ def inspect(
                 "losses": model.losses,
                 "report": {k: v for k, v in model.report.items() if k != "history"},
                 "anomaly_calibrated": bool(model.anomaly),
+                "autoencoders": _ae_figures(model),
             }
         )
         return
@@ -150,9 +192,15 @@ def inspect(
         t.add_column(col)
     for s in cfg.signals:
         rng = f"[{s.min}, {s.max}]" if s.kind == "control" else ""
+        if s.is_image:
+            rng = f"{s.size[0]} x {s.size[1]} x {s.channels} frames"
         loss = model.losses.get(s.name)
         t.add_row(s.name, s.kind, str(s.dim), rng, "" if loss is None else f"{loss:.3f}")
     rep.table(t)
+    for name, ae in model.autoencoders.items():
+        r = ae.report
+        fig = f"validation MSE {r['val_mse']:.5f}, mean frame {r['mean_frame_mse']:.5f}" if "val_mse" in r else ""
+        rep.info(f"autoencoder of {name}: widths {list(ae.layout.widths)}, latent {ae.layout.latent}; {fig}")
     t = Table(title=f"parametric bias (P = {model.pb.shape[1]})")
     t.add_column("class")
     t.add_column("episodes", justify="right")
@@ -191,22 +239,31 @@ def simulate(
     """Roll the model forward from the episode's first state with the episode's u (the paper's Simulator)."""
     from dpmpb.data import load_episode
     from dpmpb.modelfile import load_model
+    from dpmpb.simulator import frames_path, write_frames, write_simulation
     from dpmpb.simulator import simulate as run_sim
-    from dpmpb.simulator import write_simulation
 
     model = load_model(model_path)
-    ep = load_episode(episode, model.config, min_rows=model.config.train.n_burn + 2)
+    ep = load_episode(episode, model.config, min_rows=model.config.train.n_burn + 2, encoders=model.autoencoders)
     p = None if pb in (None, "current") else model.initial_pb(pb)
     sim = run_sim(model, ep, p)
     output = output or Path(f"{episode.stem}.sim.csv")
     png = png or output.with_suffix(".png")
     write_simulation(model, sim, output, png)
+    strip = write_frames(model, sim, frames_path(png))
     errors = sim.errors(model)
     if as_json:
-        _emit({"csv": str(output), "png": str(png), "steps": len(ep), "rms_error": errors})
+        _emit(
+            {
+                "csv": str(output),
+                "png": str(png),
+                "frames_png": None if strip is None else str(strip),
+                "steps": len(ep),
+                "rms_error": errors,
+            }
+        )
     else:
         rep = Reporter.terminal()
-        rep.info(f"wrote {output} and {png}")
+        rep.info(f"wrote {output} and {png}" + ("" if strip is None else f" and {strip}"))
         rep.info("RMS error of the rollout (normalised): " + ", ".join(f"{k} {v:.3f}" for k, v in errors.items()))
 
 
@@ -242,18 +299,20 @@ def plot_pb_cmd(
     Reporter.terminal().info(f"PB map written to {output}")
 
 
-def _episodes(paths: list[Path], config) -> list:
-    """Episode files, class folders (their episodes) or dataset folders (all their episodes)."""
+def _episodes(paths: list[Path], model) -> list:
+    """Episode files, class folders (their episodes) or dataset folders (all their episodes), encoded for `model`."""
     from dpmpb.data import EPISODE_SUFFIXES, load_dataset, load_episode
 
+    config, enc = model.config, model.autoencoders
     out = []
     for path in paths:
         if path.is_dir() and any(p.suffix.lower() in EPISODE_SUFFIXES for p in path.iterdir() if p.is_file()):
-            out += [load_episode(f, config) for f in sorted(path.iterdir()) if f.suffix.lower() in EPISODE_SUFFIXES]
+            files = [f for f in sorted(path.iterdir()) if f.is_file() and f.suffix.lower() in EPISODE_SUFFIXES]
+            out += [load_episode(f, config, encoders=enc) for f in files]
         elif path.is_dir():
-            out += load_dataset(path, config).episodes
+            out += load_dataset(path, config, encoders=enc).episodes
         else:
-            out.append(load_episode(path, config))
+            out.append(load_episode(path, config, encoders=enc))
     return out
 
 
@@ -305,7 +364,7 @@ def adapt(
     from dpmpb.online import write_trajectory
 
     model = load_model(model_path)
-    ep = load_episode(episode, model.config)
+    ep = load_episode(episode, model.config, encoders=model.autoencoders)
     rep = _reporter(as_json)
     results = _stream(model, ep, init, rep, live=True)
     last = results[-1]
@@ -345,7 +404,7 @@ def recognize(
     from dpmpb.online import steps_to_recognize
 
     model = load_model(model_path)
-    ep = load_episode(episode, model.config)
+    ep = load_episode(episode, model.config, encoders=model.autoencoders)
     results = _stream(model, ep, init, _reporter(as_json), live=False)
     out = _recognition(results)
     if as_json:
@@ -376,7 +435,7 @@ def fit_pb_cmd(
     model = load_model(model_path)
     if add_class is not None and not CLASS_NAME.match(add_class):
         raise DpmpbError(f"--add-class {add_class!r}: a class name must match {CLASS_NAME.pattern}")
-    eps = _episodes(episodes, model.config)
+    eps = _episodes(episodes, model)
     p, losses = fit_pb(model, Dataset(eps), epochs=epochs)
     near, dist = model.recognize(p)
     rep = _reporter(as_json)
@@ -411,7 +470,7 @@ def detect(
 
     model = load_model(model_path)
     detector = AnomalyDetector.from_model(model)
-    ep = load_episode(episode, model.config, min_rows=model.config.train.n_burn + 2)
+    ep = load_episode(episode, model.config, min_rows=model.config.train.n_burn + 2, encoders=model.autoencoders)
     p = None if pb in (None, "current") else model.initial_pb(pb)
     det = detector.detect(ep.x, p)
     if csv is not None:
@@ -461,7 +520,7 @@ def calibrate(
 
     model = load_model(model_path)
     cfg = model.config.anomaly.model_copy(update={} if sigma is None else {"sigma": sigma})
-    eps = _episodes(episodes, model.config)
+    eps = _episodes(episodes, model)
     pbs = [fit_pb(model, Dataset([e]))[0] for e in eps]
     detector = AnomalyDetector.calibrate(model, eps, pbs, cfg)
     detector.store()
@@ -540,8 +599,15 @@ def collect(
             help="KEY=VALUE option for every episode's env.reset (repeatable; VALUE is YAML), e.g. push_every=25.",
         ),
     ] = None,
+    fmt: Annotated[
+        str | None,
+        typer.Option(
+            "--format",
+            help="Episode file: parquet (default), csv or npz (default with an image signal; parquet/csv write PNGs).",
+        ),
+    ] = None,
 ) -> None:
-    """Record episodes by random motion or teaching into DATA/<condition>/<episode>.parquet."""
+    """Record episodes by random motion or teaching into DATA/<condition>/<episode>.parquet (.npz with images)."""
     from dpmpb.collect import KeyboardTeacher, load_policy, random_motion
     from dpmpb.collect import collect as run_collect
     from dpmpb.config import CLASS_NAME
@@ -555,12 +621,15 @@ def collect(
     if cfg is None:
         raise DpmpbError(f"--env {env!r} is not a built-in robot: give its --config (signals and env section)")
     options = _parse_reset(reset)
+    if fmt is not None and fmt.lstrip(".") not in ("parquet", "csv", "npz"):
+        raise DpmpbError(f"--format must be parquet, csv or npz, got {fmt!r}")
+    suffix = None if fmt is None else "." + fmt.lstrip(".")
     rep = Reporter.terminal()
     if teach == "keyboard":
         with KeyboardTeacher(cfg, step=step) as teacher:
             rep.info(f"teaching with the keyboard: {teacher.help()}; Ctrl-C ends the episode")
             results = run_collect(
-                entry, cfg, condition, episodes, steps, output, lambda i: teacher, seed, True, rep, options
+                entry, cfg, condition, episodes, steps, output, lambda i: teacher, seed, True, rep, options, suffix
             )
     else:
         if teach is not None:
@@ -568,7 +637,9 @@ def collect(
             factory = lambda i: policy
         else:
             factory = lambda i: random_motion(cfg, motion, step, seed + 1000 + i)
-        results = run_collect(entry, cfg, condition, episodes, steps, output, factory, seed, realtime, rep, options)
+        results = run_collect(
+            entry, cfg, condition, episodes, steps, output, factory, seed, realtime, rep, options, suffix
+        )
     for path, report in results:
         rep.info(f"{path}: {report.steps} steps" + (" (interrupted)" if report.interrupted else ""))
 
@@ -589,14 +660,19 @@ def _parse_reset(items: list[str] | None) -> dict | None:
     return options or None
 
 
-def _parse_refs(items: list[str] | None, config) -> dict[str, np.ndarray]:
-    """`--ref SIGNAL=v1,v2,...` -> {signal: values}."""
+def _parse_refs(items: list[str] | None, config, autoencoders=None) -> dict[str, np.ndarray]:
+    """`--ref SIGNAL=v1,v2,...` -> {signal: values}; `--ref z=goal.png` for an image signal: the picture's latent."""
     refs = {}
     for item in items or []:
         name, sep, values = item.partition("=")
         if not sep:
             raise DpmpbError(f"--ref {item!r}: write SIGNAL=v1,v2,... (e.g. --ref w=-0.2,0)")
         sig = config.signal(name.strip())
+        if sig.is_image and Path(values).suffix:
+            from dpmpb.images import image_reference
+
+            refs[sig.name] = image_reference(values, sig, (autoencoders or {})[sig.name], f"--ref {item!r}")
+            continue
         try:
             vals = np.asarray([float(v) for v in values.split(",")])
         except ValueError:
@@ -648,7 +724,7 @@ def control(
     objective: Annotated[Path | None, typer.Option(help="YAML objective replacing the config's.")] = None,
     ref: Annotated[
         list[str] | None,
-        typer.Option(help="Reference of a target term: SIGNAL=v1,v2,... (default: first observation)."),
+        typer.Option(help="Reference of a target term: SIGNAL=v1,v2,... or SIGNAL=goal.png (default: first frame)."),
     ] = None,
     baseline: Annotated[str | None, typer.Option(help="Instead of the controller: 'zero' or 'random' input.")] = None,
     realtime: Annotated[bool, typer.Option(help="Run at the control period in wall-clock time.")] = False,
@@ -671,23 +747,29 @@ def control(
     entry = _entry(env)
     terms = _objective_terms(objective, model.config) if objective is not None else model.config.control.objective
     control_cfg = model.config.control.model_copy(update={"objective": terms})
-    robot = GymRobot(resolve_env(entry, condition), model.config)
+    env_kwargs = {"render_mode": "rgb_array"} if model.config.images else {}  # cameras outside the observation
+    robot = GymRobot(resolve_env(entry, condition, **env_kwargs), model.config)
     first = robot.reset(seed=seed)
+    s_first = first.s
+    if model.config.images:
+        from dpmpb.images import sensed_state
+
+        s_first = sensed_state(model.config, first.s, first.frames, model.autoencoders)[0]
     sl = model.config.slices()
-    given = _parse_refs(ref, model.config)
+    given = _parse_refs(ref, model.config, model.autoencoders)
     refs = {
         t.signal: given.get(
             t.signal,
-            first.s[sl[t.signal]] if t.signal in sl and model.config.signal(t.signal).kind == "state" else None,
+            s_first[sl[t.signal]] if t.signal in sl and model.config.signal(t.signal).kind != "control" else None,
         )
         for t in terms
-        if t.term == "target" and t.ref is None
+        if t.term == "target" and t.ref is None and t.ref_image is None
     }
     refs = {k: v for k, v in refs.items() if v is not None}
     controller = policy = None
     if baseline is None:
         controller = Controller(model, control_cfg)
-        controller.step(None, first.s, refs=refs or None)  # compile now, not inside the first control period
+        controller.step(None, s_first, refs=refs or None)  # compile now, not inside the first control period
         controller.reset()
     else:
         lo, hi = control_bounds(model.config)

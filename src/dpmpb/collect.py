@@ -1,5 +1,10 @@
 """Data collection: random motion or teaching, recorded by the run time into `DATA/<condition>/<episode>.parquet`.
 
+With an image signal the default is `.npz`: one file per episode holds the frames (SPEC section 11's `(T, H, W, 3)`
+array) and the numeric columns together, rewritten atomically, so a crash or Ctrl-C never leaves frames and rows
+that disagree, and it reads back faster than PNG files (no decoding). `.parquet` / `.csv` write a PNG per frame into
+`<episode>.<signal>/` beside the table (frames a person can open one by one).
+
 Random motion (the paper's (1)) draws inside each control range: `uniform` draws a new command every step, `hold`
 keeps each uniform draw for a random number of steps (a new one with probability `step` at each step), `walk` is a
 bounded random walk whose steps are `step` times the range. Teaching (the paper's (2)) is a callable policy
@@ -147,6 +152,11 @@ class KeyboardTeacher:
         return self.u.copy()
 
 
+def default_suffix(config: Config) -> str:
+    """`.npz` for a config with an image signal (see the module docstring), else `.parquet`."""
+    return ".npz" if config.images else ".parquet"
+
+
 def next_episode_paths(root: Path, condition: str, n: int, suffix: str = ".parquet") -> list[Path]:
     """`n` new episode paths in `root/condition/`, numbered after the episodes already there."""
     folder = root / condition
@@ -172,16 +182,22 @@ def collect(
     realtime: bool = False,
     reporter: Reporter | None = None,
     reset_options: dict | None = None,
+    suffix: str | None = None,
 ) -> list[tuple[Path, RunReport]]:
-    """Record `episodes` episodes of `steps` steps each; `policy_factory(i)` gives episode i's policy."""
+    """Record `episodes` episodes of `steps` steps each; `policy_factory(i)` gives episode i's policy.
+
+    `suffix`: the episode format (`.parquet`, `.csv`, `.npz`; default `default_suffix`).
+    """
     reporter = reporter or Reporter.quiet()
     root = Path(root)
     label = condition or "default"
     results = []
-    paths = next_episode_paths(root, label, episodes)
+    paths = next_episode_paths(root, label, episodes, suffix or default_suffix(config))
+    # A camera that is not in the observation is rendered: Gymnasium envs render frames in rgb_array mode.
+    env_kwargs = {"render_mode": "rgb_array"} if config.images else {}
     with reporter.steps(f"collecting {label}", episodes * steps) as advance:
         for i, path in enumerate(paths):
-            env = resolve_env(entry, condition)
+            env = resolve_env(entry, condition, **env_kwargs)
             robot = GymRobot(env, config)
             robot.reset(seed=seed + i, options=reset_options)
             runner = Runner(

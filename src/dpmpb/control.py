@@ -445,7 +445,12 @@ class Controller:
         if self.structure == "STM":
             if objective is None:
                 objective = objective_from_terms(
-                    self.config.objective, model.config, model.outputs, norm, self.config.horizon
+                    self.config.objective,
+                    model.config,
+                    model.outputs,
+                    norm,
+                    self.config.horizon,
+                    autoencoders=model.autoencoders,
                 )
             spec = MpcSpec(
                 layout=layout,

@@ -20,7 +20,7 @@ import os
 import shutil
 import tempfile
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -88,6 +88,16 @@ class Frames:
                     )
                 block = np.frombuffer(buf, np.uint8).reshape(k, h, w, -1)
                 yield block if not self.resized else np.stack([resize(fr, self.shape) for fr in block])
+
+    def take(self, indices: Sequence[int]) -> np.ndarray:
+        """The frames at `indices` (ascending) `(n, H, W, C)`, read chunk by chunk."""
+        want = np.asarray(indices, int)
+        out, start = [], 0
+        for chunk in self.chunks():
+            sel = want[(want >= start) & (want < start + len(chunk))]
+            out += [chunk[i - start] for i in sel]
+            start += len(chunk)
+        return np.stack(out) if out else np.zeros((0, *self.shape), np.uint8)
 
     def read(self) -> np.ndarray:
         """Every frame `(T, H, W, C)` uint8 (for small episodes; `chunks` keeps the memory of one chunk)."""

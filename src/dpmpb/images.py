@@ -22,6 +22,7 @@ from dpmpb.config import Config, Signal
 from dpmpb.data import Dataset, Episode, encode_frames
 from dpmpb.errors import ConfigError, DpmpbError, RobotError
 from dpmpb.frames import CHUNK, fit_frame
+from dpmpb.modelfile import load_model
 from dpmpb.progress import Reporter
 
 PREVIEW = 8
@@ -95,13 +96,15 @@ def _gather(episodes: Sequence[Episode], sig: Signal) -> np.ndarray:
 def _sample(episodes: Sequence[Episode], sig: Signal, n: int) -> np.ndarray:
     """Up to `n` frames evenly spaced over `episodes`, read chunk by chunk."""
     total = _count(episodes, sig)
-    want = set(np.linspace(0, total - 1, min(n, total)).round().astype(int).tolist()) if total else set()
-    picked, i = [], 0
+    want = np.unique(np.linspace(0, total - 1, min(n, total)).round().astype(int)) if total else np.zeros(0, int)
+    picked, start = [], 0
     for e in episodes:
-        for chunk in e.frames[sig.name].chunks():
-            picked += [chunk[j - i] for j in sorted(want) if i <= j < i + len(chunk)]
-            i += len(chunk)
-    return np.stack(picked) if picked else np.zeros((0, *sig.frame_shape), np.uint8)
+        frames = e.frames[sig.name]
+        mine = want[(want >= start) & (want < start + frames.count)] - start
+        if len(mine):
+            picked.append(frames.take(mine))
+        start += frames.count
+    return np.concatenate(picked) if picked else np.zeros((0, *sig.frame_shape), np.uint8)
 
 
 def _mean_frame(episodes: Sequence[Episode], sig: Signal) -> np.ndarray:
@@ -194,8 +197,6 @@ def _reused(config: Config, reporter: Reporter) -> dict[str, Autoencoder]:
     path = config.autoencoder.reuse
     if path is None:
         return {}
-    from dpmpb.modelfile import load_model
-
     source = load_model(path)
     if not source.autoencoders:
         raise ConfigError(f"autoencoder.reuse: {path} holds no autoencoder (its model has no image signal)")
@@ -209,7 +210,7 @@ def _reused(config: Config, reporter: Reporter) -> dict[str, Autoencoder]:
                 f"autoencoder.reuse: {path} has no autoencoder for image signal {sig.name!r} (it has "
                 f"{', '.join(source.autoencoders)})"
             )
-        why = ae.fits(sig)
+        why = ae.layout.mismatch(sig)
         if why:
             raise ConfigError(f"autoencoder.reuse: the autoencoder in {path} cannot encode {sig.name!r}: {why}")
         out[sig.name] = Autoencoder(ae.layout, ae.params, {**ae.report, "reused_from": str(path)})
@@ -220,12 +221,12 @@ def _reused(config: Config, reporter: Reporter) -> dict[str, Autoencoder]:
 # -- where frames enter at run time -----------------------------------------------------------------------------
 def sensed_state(
     config: Config, numeric: np.ndarray, frames: Mapping[str, np.ndarray], autoencoders: Mapping[str, Autoencoder]
-) -> np.ndarray:
-    """`s` `(S,)` from a robot's numeric states `(S_numeric,)` (`Config.numeric_states`) and its frames.
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """(`s` `(S,)`, image signal -> its frame `(H, W, C)`) from a robot's numeric states and camera frames.
 
-    `frames`: camera key -> frame; each image signal's frame (under its `camera`) is resized and encoded by its
-    autoencoder. Without an autoencoder (recording, no model yet) its latent is NaN. Raises `RobotError` for a
-    missing or malformed frame.
+    `numeric` `(S_numeric,)`: `Config.numeric_states`; `frames`: camera key -> frame. Each image signal's frame (under
+    its `camera`) is resized to the signal's size and encoded by its autoencoder; without one (recording, no model
+    yet) its latent is NaN. Raises `RobotError` for a missing or malformed frame.
     """
     sl = config.slices()
     s = np.full(config.s_dim, np.nan)
@@ -237,11 +238,12 @@ def sensed_state(
             + ", ".join(c for sig in config.numeric_states for c in sig.column_names)
         )
     s[cols] = numeric
+    fitted = {}
     for sig in config.images:
-        frame = camera_frame(frames, sig)
+        fitted[sig.name] = frame = camera_frame(frames, sig)
         if sig.name in autoencoders:
             s[sl[sig.name]] = autoencoders[sig.name].encode(frame[None])[0]
-    return s
+    return s, fitted
 
 
 def camera_frame(frames: Mapping[str, np.ndarray], sig: Signal) -> np.ndarray:

@@ -1,8 +1,10 @@
 """The model file: one safetensors file (no pickle) holding everything a trained DPMPB needs.
 
-Tensors: `params/<layer>/...` (weights W), `pb/table` `(K, P)`, `pb/current` `(P,)`, `norm/mean`, `norm/std`, and
-`anomaly/...` once calibrated. Metadata (strings): the format name and version, the config (JSON), structure,
-output signals, episode names and classes, per-signal losses L_n and the training report.
+Tensors: `params/<layer>/...` (weights W), `pb/table` `(K, P)`, `pb/current` `(P,)`, `norm/mean`, `norm/std`,
+`anomaly/...` once calibrated, and `ae/<image signal>/...` (the autoencoder of each image signal, SPEC section 11).
+Metadata (strings): the format name and version, the config (JSON), structure, output signals, episode names and
+classes, per-signal losses L_n, the training report, and each autoencoder's layout and figures (`autoencoders`).
+Version 2 added the autoencoders; a version-1 file (none) still loads.
 Writes are atomic (temporary file, then rename). Loading checks the format, version, keys and shapes, and says what
 is wrong with a truncated, foreign or mismatched file.
 """
@@ -17,6 +19,8 @@ import jax
 import numpy as np
 
 from dpmpb import __version__, network
+from dpmpb import autoencoder as ae_net
+from dpmpb.autoencoder import AELayout, Autoencoder
 from dpmpb.config import config_from_dict
 from dpmpb.data import Normalizer
 from dpmpb.errors import ConfigError, ModelFileError
@@ -24,7 +28,9 @@ from dpmpb.fileio import atomic_write
 from dpmpb.model import Model, make_layout
 
 FORMAT = "dpmpb-model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+"""Versions this dpmpb reads: 1 (no autoencoders) and 2."""
 
 
 def flatten_params(params: Any, prefix: str = "params") -> dict[str, np.ndarray]:
@@ -55,6 +61,10 @@ def _expected_params(model_layout) -> dict[str, tuple[int, ...]]:
     return {k: tuple(v.shape) for k, v in flatten_params(shapes).items()}
 
 
+def _ae_template(layout: AELayout) -> Any:
+    return jax.eval_shape(lambda: ae_net.init_params(jax.random.PRNGKey(0), layout))
+
+
 def save_model(model: Model, path: str | Path) -> None:
     """Write `model` to `path` (atomically: a crash leaves the old file or the new one)."""
     from safetensors.numpy import save_file
@@ -67,6 +77,8 @@ def save_model(model: Model, path: str | Path) -> None:
     tensors["norm/std"] = np.asarray(model.normalizer.std, np.float32)
     for k, v in model.anomaly.items():
         tensors[f"anomaly/{k}"] = np.asarray(v, np.float32)
+    for name, ae in model.autoencoders.items():
+        tensors.update({k: np.asarray(v, np.float32) for k, v in flatten_params(ae.params, f"ae/{name}").items()})
     meta = {
         "format": FORMAT,
         "format_version": str(FORMAT_VERSION),
@@ -78,6 +90,9 @@ def save_model(model: Model, path: str | Path) -> None:
         "episode_classes": json.dumps(model.episode_classes),
         "losses": json.dumps(model.losses),
         "report": json.dumps(model.report),
+        "autoencoders": json.dumps(
+            {name: {"layout": ae.layout.as_dict(), "report": ae.report} for name, ae in model.autoencoders.items()}
+        ),
     }
     tensors = {k: np.ascontiguousarray(v) for k, v in tensors.items()}
     atomic_write(path, lambda tmp: save_file(tensors, str(tmp), metadata=meta))
@@ -114,10 +129,10 @@ def load_model(path: str | Path) -> Model:
         version = int(meta.get("format_version", ""))
     except ValueError:
         raise ModelFileError(f"{path}: unreadable format_version {meta.get('format_version')!r}") from None
-    if version != FORMAT_VERSION:
+    if version not in READABLE_VERSIONS:
         raise ModelFileError(
-            f"{path}: model format version {version}, but this dpmpb (v{__version__}) reads version "
-            f"{FORMAT_VERSION}; retrain the model or use the dpmpb version that wrote it "
+            f"{path}: model format version {version}, but this dpmpb (v{__version__}) reads versions "
+            f"{', '.join(map(str, READABLE_VERSIONS))}; retrain the model or use the dpmpb version that wrote it "
             f"({meta.get('dpmpb_version', 'unknown')})"
         )
     try:
@@ -152,7 +167,23 @@ def load_model(path: str | Path) -> Model:
             raise ModelFileError(
                 f"{path}: tensor {k!r} has shape {tuple(tensors[k].shape)} but the embedded config needs {shape}"
             )
-    extra = [k for k in tensors if k not in expected and not k.startswith("anomaly/")]
+    layouts, ae_reports = _ae_layouts(path, meta, config)
+    ae_expected = {}
+    for name, lay in layouts.items():
+        ae_expected.update({k: tuple(v.shape) for k, v in flatten_params(_ae_template(lay), f"ae/{name}").items()})
+        absent = [k for k in ae_expected if k.startswith(f"ae/{name}/") and k not in tensors]
+        if absent:
+            raise ModelFileError(
+                f"{path}: the autoencoder of image signal {name!r} is incomplete: missing tensor(s) "
+                f"{', '.join(absent[:4])}{' ...' if len(absent) > 4 else ''}; the file was cut short or rewritten by "
+                "something else: retrain, or restore it"
+            )
+    for k, shape in ae_expected.items():
+        if tuple(tensors[k].shape) != shape:
+            raise ModelFileError(
+                f"{path}: tensor {k!r} has shape {tuple(tensors[k].shape)} but its autoencoder's layout needs {shape}"
+            )
+    extra = [k for k in tensors if k not in expected and k not in ae_expected and not k.startswith("anomaly/")]
     if extra:
         raise ModelFileError(f"{path}: unexpected tensor(s) {', '.join(extra[:5])}")
     if len(fields["episode_classes"]) != n_ep:
@@ -172,4 +203,34 @@ def load_model(path: str | Path) -> Model:
         losses=fields["losses"],
         report=report,
         anomaly={k.removeprefix("anomaly/"): v for k, v in tensors.items() if k.startswith("anomaly/")},
+        autoencoders={name: _autoencoder(lay, tensors, name, ae_reports[name]) for name, lay in layouts.items()},
     )
+
+
+def _autoencoder(layout: AELayout, tensors: dict[str, np.ndarray], name: str, report: dict) -> Autoencoder:
+    params = unflatten_like(_ae_template(layout), tensors, f"ae/{name}")
+    return Autoencoder(layout, jax.tree.map(np.asarray, params), report)
+
+
+def _ae_layouts(path: Path, meta: dict[str, str], config) -> tuple[dict[str, AELayout], dict[str, Any]]:
+    """(image signal -> its autoencoder's layout, -> its report), from the metadata, checked against the config."""
+    try:
+        entries = json.loads(meta.get("autoencoders", "{}"))
+        layouts = {name: AELayout.from_dict(entry["layout"]) for name, entry in entries.items()}
+        reports = {name: dict(entry.get("report", {})) for name, entry in entries.items()}
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as err:
+        raise ModelFileError(f"{path}: metadata entry 'autoencoders' is corrupt ({err}); retrain the model") from None
+    images = {s.name: s for s in config.images}
+    unknown = sorted(set(layouts) - set(images))
+    if unknown:
+        raise ModelFileError(f"{path}: autoencoder(s) for {', '.join(unknown)}, not an image signal of the config")
+    for name, sig in images.items():
+        if name not in layouts:
+            raise ModelFileError(
+                f"{path}: image signal {name!r} has no autoencoder in the file (no ae/{name}/ part); the file is "
+                "incomplete or foreign: retrain the model"
+            )
+        why = layouts[name].mismatch(sig)
+        if why:
+            raise ModelFileError(f"{path}: the autoencoder of {name!r} does not fit the embedded config: {why}")
+    return layouts, reports

@@ -25,7 +25,9 @@ and `w` the product of the per-dimension weights `dims`, the asymmetric weight (
 `j` predicts); rows before `start` do not count (a `start` beyond the horizon leaves the term at 0). The norm is
 the paper's `||.||_2` over the whole term (`l2`, with a gradient of 0 at 0 instead of NaN) or the sum of squares
 (`squared`). References are in the data's units, a value per dimension or a sequence `(N, dim)`; a target term
-without `ref` takes the caller's reference under its signal's name.
+without `ref` takes the caller's reference under its signal's name. A target term on an image signal may give its
+reference as a picture (`ref_image: goal.png`): it is encoded by the model's autoencoder (`autoencoders`) into the
+latent the term aims at, once, when the objective is built.
 """
 
 from __future__ import annotations
@@ -38,9 +40,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dpmpb.autoencoder import Autoencoder
 from dpmpb.config import Config, ObjectiveTerm
 from dpmpb.data import Normalizer
 from dpmpb.errors import ConfigError
+from dpmpb.images import image_reference
 
 
 class Rollout(NamedTuple):
@@ -199,11 +203,13 @@ def objective_from_terms(
     normalizer: Normalizer,
     horizon: int,
     where: str = "control.objective",
+    autoencoders: Mapping[str, Autoencoder] | None = None,
 ) -> TermsObjective:
     """Resolve configured terms against a model predicting `outputs`; `where` names them in errors.
 
     A term on a state signal that the model does not predict (structure selection dropped it) is refused: the
-    prediction is only a copy of the current observation, so the controller could not move it.
+    prediction is only a copy of the current observation, so the controller could not move it. `autoencoders`
+    (the model's) encode the `ref_image` of target terms on image signals.
     """
     if not terms:
         raise ConfigError(f"{where}: the objective has no terms; add at least one (e.g. a target on a state signal)")
@@ -215,7 +221,7 @@ def objective_from_terms(
         if t.signal not in names:
             raise ConfigError(f"{label}: unknown signal {t.signal!r}; signals are {', '.join(names)}")
         sig = config.signal(t.signal)
-        if sig.kind == "state" and t.signal not in outputs:
+        if sig.kind != "control" and t.signal not in outputs:
             raise ConfigError(
                 f"{label}: the model does not predict state signal {t.signal!r} (structure selection dropped it, "
                 f"L_n >= l_thre), so it cannot be a {t.term} term; predicted: {', '.join(outputs)}"
@@ -225,12 +231,17 @@ def objective_from_terms(
         if t.dims is not None and len(t.dims) != sig.dim:
             raise ConfigError(f"{label}: dims has {len(t.dims)} weights but signal {sig.name!r} has dim {sig.dim}")
         x_cols = sl[t.signal]
-        offset = 0 if sig.kind == "state" else config.s_dim
+        offset = 0 if sig.kind != "control" else config.s_dim
         ref_key = None
         if t.term == "target":
             ref_key = t.signal
-            if t.ref is not None:
-                ref = broadcast_ref(t.ref, horizon, sig.dim, f"{label}.ref")
+            given = t.ref
+            if t.ref_image is not None:
+                if not sig.is_image or t.signal not in (autoencoders or {}):
+                    raise ConfigError(f"{label}: ref_image needs an image signal and the model's autoencoder")
+                given = image_reference(t.ref_image, sig, autoencoders[t.signal], f"{label}.ref_image")
+            if given is not None:
+                ref = broadcast_ref(given, horizon, sig.dim, f"{label}.ref")
                 if ref_key in defaults and not np.array_equal(defaults[ref_key], ref):
                     raise ConfigError(f"{label}: another target term on {t.signal!r} has a different ref; use one")
                 defaults[ref_key] = ref
@@ -238,7 +249,7 @@ def objective_from_terms(
             Term(
                 term=t.term,
                 signal=t.signal,
-                track="s" if sig.kind == "state" else "u",
+                track="s" if sig.kind != "control" else "u",
                 cols=(x_cols.start - offset, x_cols.stop - offset),
                 weight=float(t.weight),
                 dims=tuple(float(d) for d in (t.dims or [1.0] * sig.dim)),

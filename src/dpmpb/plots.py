@@ -115,3 +115,35 @@ def plot_series(
     if title:
         fig.suptitle(title)
     return _save(fig, path)
+
+
+def plot_frames(
+    rows: Sequence[tuple[str, np.ndarray]],
+    path: str | Path,
+    title: str = "",
+    columns: Sequence[str] | None = None,
+) -> Path:
+    """A grid of camera frames: one row per `(label, frames (n, H, W, C) uint8)`, `columns` labels above.
+
+    E.g. validation frames above their autoencoder's reconstructions (`ae.png`), or the real frames of an episode above
+    the decoded predictions of a simulation.
+    """
+    n = max((len(f) for _, f in rows), default=0)
+    fig, axes = plt.subplots(len(rows), max(n, 1), figsize=(1.25 * max(n, 1) + 1.2, 1.35 * len(rows) + 0.5))
+    axes = np.asarray(axes).reshape(len(rows), max(n, 1))
+    for r, (label, frames) in enumerate(rows):
+        for c in range(axes.shape[1]):
+            ax = axes[r, c]
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if c < len(frames):
+                frame = np.asarray(frames[c])
+                ax.imshow(frame[..., 0] if frame.shape[-1] == 1 else frame, cmap="gray", vmin=0, vmax=255)
+            else:
+                ax.axis("off")
+            if r == 0 and columns is not None and c < len(columns):
+                ax.set_title(columns[c], fontsize=7)
+        axes[r, 0].set_ylabel(label, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    return _save(fig, path)

@@ -7,6 +7,10 @@ controller or updater exception holds the last safe command; Ctrl-C or a crash k
 
 The robot is anything implementing `Robot`: a Gymnasium environment through `GymRobot`, or a live bridge whose
 observations arrive asynchronously with timestamps. `check_robot` tells an implementer what is wrong.
+
+A robot with a camera (an image signal, SPEC section 11) hands its frames over with each observation
+(`Observation.frames`, under the image signal's `camera` key); the loop encodes them with the model's autoencoder
+into the signal's latent, one compiled call per frame, and logs the frames with the episode.
 """
 
 from __future__ import annotations
@@ -23,9 +27,11 @@ from typing import Any
 
 import numpy as np
 
+from dpmpb import frames as framefiles
 from dpmpb.config import Config, EnvConfig
 from dpmpb.data import DISTURBED, episode_columns, write_table
-from dpmpb.errors import ConfigError, RobotError
+from dpmpb.errors import ConfigError, DpmpbError, RobotError
+from dpmpb.images import sensed_state
 
 Policy = Callable[[np.ndarray, int], np.ndarray]
 """A policy without a model: (observed state `(S,)`, step) -> control `(U,)` in data units."""
@@ -34,13 +40,19 @@ Policy = Callable[[np.ndarray, int], np.ndarray]
 # -- the robot interface -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Observation:
-    """One sensed state: `s` `(S,)` in the config's state-signal order and units, at robot time `stamp` (s)."""
+    """One sensed state at robot time `stamp` (s).
+
+    `s` `(S,)`: the numeric state signals (`Config.numeric_states`: all states unless the config has image signals)
+    in the config's order and units; `frames`: the camera frames the image signals see.
+    """
 
     s: np.ndarray
     stamp: float
     info: dict = field(default_factory=dict)
     """Anything else the robot reports (a Gymnasium env's `info`). `info["disturbed"]`, when present, is logged as the
     episode's `disturbed` column: true when something the model cannot see moved this observation (a push)."""
+    frames: dict[str, np.ndarray] = field(default_factory=dict)
+    """Camera key -> frame `(H, W, C)` uint8 (any size: resized); an image signal reads the key its `camera` names."""
 
 
 class Robot(abc.ABC):
@@ -48,7 +60,8 @@ class Robot(abc.ABC):
 
     Contract:
     - `period`: the control period in seconds (> 0).
-    - `latest()` returns the newest observation, or None while none has arrived; it never blocks. Observations may
+    - `latest()` returns the newest observation (with a frame for each image signal's `camera`), or None while none
+      has arrived; it never blocks. Observations may
       arrive asynchronously: the loop always takes the newest and treats one that is older than `max_age` (robot
       time) or already used as stale.
     - `send(u)` commands `u` `(U,)` (data units, the config's control-signal order, inside their ranges); it returns
@@ -108,19 +121,35 @@ class GymRobot(Robot):
     """A Gymnasium environment as a robot: the config's `env` section maps its vectors onto the signals.
 
     Robot time is simulated time: `wait_until` steps the environment with the last command once per period.
+    Image signals take their frames from a dict observation (`{"state": vector, "camera": frame}`: the vector is
+    mapped by `env.observation`, the frame is read under the signal's `camera` key) or, when the observation has no
+    such key, from `env.render()` (an env made with `render_mode="rgb_array"`).
     """
 
     def __init__(self, env, config: Config, env_config: EnvConfig | None = None, period: float | None = None):
         self.env = env
         self.config = config
         mapping = env_config or config.env
-        if mapping is None or not mapping.observation or not mapping.action:
+        if mapping is None or (config.numeric_states and not mapping.observation) or not mapping.action:
             raise ConfigError("the config needs an env section mapping observation and action vectors to signals")
-        missing = [s.name for s in config.states if s.name not in mapping.observation]
+        missing = [s.name for s in config.numeric_states if s.name not in mapping.observation]
         missing += [s.name for s in config.controls if s.name not in mapping.action]
         if missing:
             raise ConfigError(f"env section: no mapping for signal(s) {', '.join(missing)}")
-        self._obs_idx = np.concatenate([mapping.observation[s.name] for s in config.states]).astype(int)
+        self._obs_idx = np.asarray(
+            [i for s in config.numeric_states for i in mapping.observation[s.name]], dtype=int
+        ).reshape(-1)
+        self._cameras = sorted({s.camera for s in config.images})
+        space = getattr(env, "observation_space", None)
+        keys = set(getattr(space, "spaces", {}) or {})
+        self._rendered = [c for c in self._cameras if c not in keys]
+        if self._rendered and getattr(env, "render_mode", None) != "rgb_array":
+            raise ConfigError(
+                f"image signal camera key(s) {', '.join(map(repr, self._rendered))}: the environment's observation "
+                f"has no such key ({', '.join(sorted(keys)) or 'not a dict observation'}) and it does not render "
+                f"frames (render_mode {getattr(env, 'render_mode', None)!r}); make it with render_mode='rgb_array' or "
+                "put the frame in a dict observation"
+            )
         self._act_idx = np.concatenate([mapping.action[s.name] for s in config.controls]).astype(int)
         self.period = float(period or mapping.period or getattr(env.unwrapped, "dt", None) or 0.0)
         if self.period <= 0:
@@ -144,12 +173,21 @@ class GymRobot(Robot):
         return self._obs
 
     def _observe(self, obs, info) -> Observation:
+        frames = {}
+        if isinstance(obs, dict):  # a gymnasium Dict observation: the numeric vector under "state", frames beside it
+            frames = {c: np.array(obs[c]) for c in self._cameras if c in obs}
+            if "state" not in obs and len(self._obs_idx):
+                raise RobotError(f"dict observation has no 'state' vector (keys: {', '.join(map(str, obs))})")
+            obs = obs.get("state", np.zeros(0))
+        if self._rendered:
+            frame = np.array(self.env.render())
+            frames.update({c: frame for c in self._rendered})
         vec = np.asarray(obs, np.float64).ravel()
         if self._obs_idx.max(initial=-1) >= len(vec):
             raise RobotError(
                 f"observation has {len(vec)} values but env.observation uses index {int(self._obs_idx.max())}"
             )
-        return Observation(vec[self._obs_idx], self._clock, dict(info))
+        return Observation(vec[self._obs_idx], self._clock, dict(info), frames)
 
     def latest(self) -> Observation | None:
         """The observation after the last environment step."""
@@ -191,7 +229,7 @@ def check_robot(robot: Robot, config: Config, steps: int = 5) -> list[str]:
         return [f"robot.period must be a positive number of seconds, got {period!r}"]
     lo = np.concatenate([s.bounds()[0] for s in config.controls])
     hi = np.concatenate([s.bounds()[1] for s in config.controls])
-    names = [c for s in config.states for c in s.column_names]
+    names = [c for s in config.numeric_states for c in s.column_names]
     last = None
     for k in range(steps):
         try:
@@ -202,12 +240,17 @@ def check_robot(robot: Robot, config: Config, steps: int = 5) -> list[str]:
             problems.append(f"step {k}: latest() returned no observation")
         else:
             s = np.asarray(obs.s)
-            if s.shape != (config.s_dim,):
+            if s.shape != (len(names),):
                 return [
                     *problems,
                     f"step {k}: observation has shape {s.shape}, the config's states need "
-                    f"({config.s_dim},): {', '.join(names)}",
+                    f"({len(names)},): {', '.join(names)}",
                 ]
+            if config.images:
+                try:
+                    sensed_state(config, s, obs.frames, {})
+                except RobotError as err:
+                    return [*problems, f"step {k}: {err}"]
             bad = np.flatnonzero(~np.isfinite(s.astype(np.float64)))
             if bad.size:
                 problems.append(f"step {k}: observation value {names[bad[0]]} is {s[bad[0]]} (not finite)")
@@ -236,10 +279,18 @@ class EpisodeLog:
         self.flush_every = flush_every
         self.rows: list[np.ndarray] = []
         self.extra: dict[str, list] = {}
+        # Image signals: their frames are the data (SPEC 11), in the .npz or as PNG files beside a .csv / .parquet.
+        self.images = config.images
+        self.frames: dict[str, list[np.ndarray]] = {s.name: [] for s in config.images}
+        self._latent = {c for s in config.images for c in s.column_names}
+        self._pngs = 0
 
-    def append(self, x: np.ndarray, **extra: Any) -> None:
-        """One step: `x` `(S + U,)` and named extra values."""
+    def append(self, x: np.ndarray, frames: dict[str, np.ndarray] | None = None, **extra: Any) -> None:
+        """One step: `x` `(S + U,)`, each image signal's frame `(H, W, C)` (black if missing) and named extras."""
         self.rows.append(np.asarray(x, np.float64))
+        for sig in self.images:
+            given = (frames or {}).get(sig.name)
+            self.frames[sig.name].append(np.zeros(sig.frame_shape, np.uint8) if given is None else given)
         n = len(self.rows)
         for k, v in extra.items():
             col = self.extra.setdefault(k, [np.nan] * (n - 1))
@@ -255,11 +306,19 @@ class EpisodeLog:
         if self.path is None or not self.rows:
             return
         x = np.stack(self.rows)
-        cols: dict[str, np.ndarray] = {n: x[:, i] for i, n in enumerate(self.columns)}
+        cols: dict[str, np.ndarray] = {n: x[:, i] for i, n in enumerate(self.columns) if n not in self._latent}
         for k, v in self.extra.items():
             cols[k] = np.asarray(v, dtype=object if any(isinstance(a, str) for a in v) else np.float64)
             if cols[k].dtype == object:
                 cols[k] = np.asarray(["" if a is None or (isinstance(a, float) and np.isnan(a)) else str(a) for a in v])
+        if self.path.suffix.lower() == ".npz":
+            cols.update({name: np.stack(f) for name, f in self.frames.items()})
+        elif self.images:  # the new frames' PNG files first: the table never lists a row without its frame
+            for name, f in self.frames.items():
+                folder = framefiles.frame_folder(self.path, name)
+                for i in range(self._pngs, len(f)):
+                    framefiles.write_png(folder / framefiles.png_name(i), f[i])
+            self._pngs = len(x)
         write_table(self.path, cols)
 
 
@@ -397,6 +456,7 @@ class Runner:
         self.safe_u = np.clip(np.zeros_like(lo), lo, hi)
         self.detector = None
         self._tracker = None
+        self.autoencoders = {} if model is None else model.autoencoders
         if model is not None:
             from dpmpb.anomaly import AnomalyDetector, state_outputs
 
@@ -421,6 +481,7 @@ class Runner:
         u_last = self.safe_u.copy()
         state = None if self._tracker is None else self._tracker.zero
         x_prev, pred, last_stamp, prev_disturbed = None, None, None, False
+        sensed: tuple = (None, None, {})  # (observation, its s, its frames)
         wall0 = time.perf_counter()
         t0 = robot.now()
         try:
@@ -429,8 +490,12 @@ class Runner:
                 start = time.perf_counter()
                 obs = robot.latest()
                 fresh = obs is not None and obs.stamp != last_stamp and robot.now() - obs.stamp <= self.max_age
-                if fresh and not (np.shape(obs.s) == (self.config.s_dim,) and np.all(np.isfinite(obs.s))):
-                    report.errors.append(f"step {k}: unusable observation {np.asarray(obs.s)!r}")
+                if obs is None:
+                    s_obs, frames = None, {}
+                elif obs is not sensed[0]:  # a stale observation held by the robot is not encoded again
+                    sensed = (obs, *self._sense(obs, k, report.errors if fresh else []))
+                    s_obs, frames = sensed[1], sensed[2]
+                if fresh and s_obs is None:
                     fresh = False
                 extra: dict[str, Any] = {"time": tick, "stale": int(not fresh)}
                 if obs is not None and DISTURBED in obs.info:  # the robot knows it was pushed: the trainer skips it
@@ -440,7 +505,7 @@ class Runner:
                     u = u_last
                 else:
                     last_stamp = obs.stamp
-                    s_t = np.asarray(obs.s, np.float64)
+                    s_t = s_obs
                     p = self.p
                     u, state, pred = self._decide(k, obs, s_t, p, state, x_prev, u_last, report)
                     if self.detector is not None and pred is not None:
@@ -461,8 +526,8 @@ class Runner:
                 overrun = elapsed > period
                 report.overruns += overrun
                 extra["overrun"] = int(overrun)
-                s_log = np.asarray(obs.s, np.float64) if obs is not None else np.full(self.config.s_dim, np.nan)
-                self.log.append(np.concatenate([s_log, u]), **extra)
+                s_log = s_obs if s_obs is not None else np.full(self.config.s_dim, np.nan)
+                self.log.append(np.concatenate([s_log, u]), frames=frames, **extra)
                 report.steps += 1
                 if self.on_step is not None:
                     self.on_step(k, extra)
@@ -482,6 +547,33 @@ class Runner:
                 report.errors += [f"online PB updater: {e}" for e in self.background.errors]
             self.log.flush()
         return report
+
+    def _sense(self, obs: Observation, k: int, errors: list[str]) -> tuple[np.ndarray | None, dict[str, np.ndarray]]:
+        """(`s` `(S,)` of the observation, its image signals' frames at their size); s None if it is unusable.
+
+        Image signals' frames are encoded by the model's autoencoders (their latents are NaN without a model). Why
+        an observation is unusable is appended to `errors`.
+        """
+        frames: dict[str, np.ndarray] = {}
+        try:
+            if self.config.images:
+                s, frames = sensed_state(self.config, obs.s, obs.frames, self.autoencoders)
+            else:
+                s = np.asarray(obs.s, np.float64)
+                if s.shape != (self.config.s_dim,):
+                    raise RobotError(f"observation {s!r} has shape {s.shape}, not ({self.config.s_dim},)")
+        except DpmpbError as err:
+            errors.append(f"step {k}: unusable observation: {err}")
+            return None, frames
+        check = np.ones(len(s), bool)
+        if not self.autoencoders:  # recording without a model: the image signals' latents are NaN by design
+            sl = self.config.slices()
+            for sig in self.config.images:
+                check[sl[sig.name]] = False
+        if not np.all(np.isfinite(s[check])):
+            errors.append(f"step {k}: unusable observation {np.asarray(obs.s)!r}")
+            return None, frames
+        return s, frames
 
     def _score(self, pred: np.ndarray, s_t: np.ndarray, p: np.ndarray) -> float:
         """Anomaly score of the observed `s_t` against its one-step prediction `pred` (the outputs)."""
@@ -562,7 +654,9 @@ def observed_costs(model, terms, x: np.ndarray, refs: dict | None = None) -> np.
 
     config = model.config
     terms = [t for t in terms if t.term != "variance"]
-    objective = objective_from_terms(terms, config, model.outputs, model.normalizer, horizon=1, where="objective")
+    objective = objective_from_terms(
+        terms, config, model.outputs, model.normalizer, horizon=1, where="objective", autoencoders=model.autoencoders
+    )
     z = model.normalizer.encode(np.asarray(x, np.float64))
     s, u = z[:, : config.s_dim], z[:, config.s_dim :]
     given = objective.refs(refs)

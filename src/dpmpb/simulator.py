@@ -2,6 +2,9 @@
 
 The first `n_burn` steps are observed (the training convention), then predictions are fed back. The result is written
 beside the data: a CSV with every data column, `pred_<column>` for each predicted one and a `rollout` flag, and a PNG.
+A model with image signals also writes a strip of frames (`<png>.frames.png`): the episode's frames, their
+autoencoder reconstructions and the decoded predicted latents, at steps of the rollout, so that a person can see
+what the model expected the camera to show.
 """
 
 from __future__ import annotations
@@ -13,7 +16,10 @@ import numpy as np
 
 from dpmpb.data import Episode, episode_columns, write_table
 from dpmpb.model import Model
-from dpmpb.plots import plot_series
+from dpmpb.plots import plot_frames, plot_series
+
+STRIP = 10
+"""Steps shown in the frame strip."""
 
 
 @dataclass(frozen=True)
@@ -63,3 +69,33 @@ def write_simulation(model: Model, sim: Simulation, csv_path: Path, png_path: Pa
             title=f"simulation of {sim.episode.name} (rollout after step {sim.n_burn})",
             vlines=[sim.n_burn],
         )
+
+
+def frames_path(png_path: Path) -> Path:
+    """The frame strip beside a simulation PNG: `ep00.sim.png` -> `ep00.sim.frames.png`."""
+    return png_path.with_suffix(".frames.png")
+
+
+def write_frames(model: Model, sim: Simulation, path: Path, count: int = STRIP) -> Path | None:
+    """Real frames, their reconstructions and the decoded predictions at `count` steps of the rollout (PNG).
+
+    None when the model has no image signal. A signal that structure selection dropped has no predicted frames.
+    """
+    if not model.config.images:
+        return None
+    x = sim.episode.x
+    steps = np.unique(np.linspace(sim.n_burn + 1, len(x) - 1, min(count, len(x) - 1 - sim.n_burn)).round().astype(int))
+    out_sl = model.output_slices()
+    rows = []
+    for sig in model.config.images:
+        ae = model.autoencoders[sig.name]
+        real = sim.episode.frames[sig.name].take(steps)
+        rows += [(f"{sig.name}: data", real), (f"{sig.name}: autoencoder", ae.decode(ae.encode(real)))]
+        if sig.name in out_sl:
+            rows.append((f"{sig.name}: predicted", ae.decode(sim.pred[steps - 1][:, out_sl[sig.name]])))
+    return plot_frames(
+        rows,
+        path,
+        title=f"{sim.episode.name}: frames, reconstructions, predictions (rollout after step {sim.n_burn})",
+        columns=[f"step {t}" for t in steps],
+    )
