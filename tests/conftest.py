@@ -1,4 +1,8 @@
-"""Shared fixtures: a synthetic multi-mass dataset and a model trained on it once per session."""
+"""Shared fixtures: synthetic datasets with a known answer and models trained on them once per session.
+
+The numeric one: a point mass carrying four masses. The image one: the camera plant under three drags, seen only
+through 64 x 64 frames (its autoencoder defaults were chosen on frames of seed 0; these are seed 1).
+"""
 
 from __future__ import annotations
 
@@ -39,3 +43,23 @@ def syn_dataset(syn_root, syn_config):
 def syn_model(syn_dataset, syn_config):
     """A DPMPB trained on the synthetic masses (structure selection included)."""
     return train(syn_dataset, syn_config)
+
+
+IMAGE_TRAIN = {"epochs": 40, "seed": 0}
+
+
+@pytest.fixture(scope="session")
+def img_root(tmp_path_factory):
+    """DATA/<drag>/<episode>.npz: the camera plant under three drags, 64 x 64 frames, held random forces."""
+    return synthetic.make_image_dataset(tmp_path_factory.mktemp("img") / "data", episodes=5, steps=150, seed=1)
+
+
+@pytest.fixture(scope="session")
+def img_config():
+    return synthetic.image_config(train=IMAGE_TRAIN)
+
+
+@pytest.fixture(scope="session")
+def img_model(img_root, img_config):
+    """A DPMPB seeing the camera plant only through its frames: autoencoder, structure selection, PB."""
+    return train(load_dataset(img_root, img_config), img_config)

@@ -20,6 +20,7 @@ e.g. `model.autoencoders`) and are NaN until then (the trainer encodes after tra
 from __future__ import annotations
 
 import math
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -114,7 +115,7 @@ def read_table(path: Path, skip: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
             table = pacsv.read_csv(path)
     except DataError:
         raise
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError, zipfile.BadZipFile) as err:  # an .npz is a zip file
         raise DataError(f"{path}: cannot read the {suffix[1:]} file: {err}") from None
     except Exception as err:  # pyarrow raises its own ArrowInvalid & co.
         if type(err).__module__.startswith("pyarrow"):
