@@ -6,6 +6,7 @@ import pytest
 from dpmpb import synthetic
 from dpmpb.data import load_episode
 from dpmpb.errors import ConfigError
+from dpmpb.frames import resize
 from dpmpb.online import OnlinePBUpdater
 from dpmpb.runtime import EpisodeLog, GymRobot, Observation, Robot, Runner, check_robot, resolve_env
 
@@ -201,3 +202,79 @@ def test_resolve_env_forms():
         resolve_env("dpmpb.synthetic:nothing")
     with pytest.raises(ConfigError, match="no_such_env"):
         resolve_env("no_such_env-v0")
+
+
+# -- robots with a camera (image signals) ------------------------------------------------------------------------
+IMG = synthetic.image_config(size=16, latent=3)
+
+
+def camera_robot(frames="observation", seed=0, **kwargs):
+    robot = GymRobot(synthetic.make_camera("c1", frames=frames, **kwargs), IMG)
+    robot.reset(seed=seed)
+    return robot
+
+
+def test_frames_come_from_a_dict_observation_or_from_render():
+    from_obs, rendered = camera_robot(), camera_robot("render", render_mode="rgb_array")
+    for _ in range(3):
+        a, b = from_obs.latest(), rendered.latest()
+        assert a.s.shape == (0,) and a.frames["camera"].shape == (64, 64, 3)
+        np.testing.assert_array_equal(a.frames["camera"], synthetic.render_frame(from_obs.last_info["q"]))
+        np.testing.assert_array_equal(a.frames["camera"], b.frames["camera"])  # the same seed, the same frames
+        for robot in (from_obs, rendered):
+            robot.send(np.array([0.8, -0.5]))
+            robot.wait_until(robot.now() + robot.period)
+    assert not np.array_equal(from_obs.latest().frames["camera"], camera_robot().latest().frames["camera"])
+    assert (
+        check_robot(camera_robot(), IMG) == []
+        and check_robot(camera_robot("render", render_mode="rgb_array"), IMG) == []
+    )
+
+
+def test_a_camera_neither_observed_nor_rendered_is_refused():
+    with pytest.raises(ConfigError, match=r"camera key\(s\) 'camera'.*render_mode None.*render_mode='rgb_array'"):
+        GymRobot(synthetic.make_camera("c1", frames="render"), IMG)
+
+
+def test_the_checker_names_a_missing_or_malformed_frame():
+    robot = ListRobot(lambda k: Observation(np.zeros(0), k * 0.1, frames={"cam2": np.zeros((8, 8, 3), np.uint8)}))
+    problems = check_robot(robot, IMG)
+    assert problems == [
+        "step 0: the observation has no frame under 'camera' for image signal 'z' (frames: 'cam2'); set the "
+        "signal's camera: to the observation's key"
+    ]
+    robot = ListRobot(lambda k: Observation(np.zeros(0), k * 0.1, frames={"camera": np.zeros((8, 8, 4), np.uint8)}))
+    assert "has shape (8, 8, 4); expected (height, width, 3)" in check_robot(robot, IMG)[0]
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".parquet"])
+def test_recording_a_camera_logs_its_frames_and_a_crash_keeps_rows_and_frames_together(tmp_path, suffix):
+    robot = camera_robot()
+    shown = []
+    real_wait = robot.wait_until
+
+    def wait_until(t):
+        shown.append(robot.latest().frames["camera"])
+        if len(shown) == 27:
+            raise KeyboardInterrupt
+        real_wait(t)
+
+    robot.wait_until = wait_until
+    path = tmp_path / "c1" / f"rec{suffix}"
+    report = Runner(robot, IMG, policy=random_policy(), log=EpisodeLog(path, IMG, flush_every=10)).run(50)
+    assert report.interrupted and report.steps == 27 and not report.errors
+    episode = load_episode(path, IMG, min_rows=2)
+    expected = np.stack([resize(f, (16, 16, 3)) for f in shown])
+    np.testing.assert_array_equal(episode.frames["z"].read(), expected)  # one frame per row, the frame of that row
+    assert np.isnan(episode.x[:, :3]).all() and episode.x.shape == (27, 5)
+
+
+def test_an_observation_without_its_frame_is_unusable_and_the_command_held():
+    def obs(k):
+        frames = {} if k in (4, 5) else {"camera": synthetic.render_frame([0.1 * k, 0.0], 16)}
+        return Observation(np.zeros(0), k * 0.1, frames=frames)
+
+    robot = ListRobot(obs)
+    report = Runner(robot, IMG, policy=lambda s, k: np.full(2, 0.01 * k)).run(8)
+    assert report.stale == 2 and len(report.errors) == 2 and "no frame under 'camera'" in report.errors[0]
+    np.testing.assert_array_equal(robot.sent[5], robot.sent[3])
