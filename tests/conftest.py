@@ -1,7 +1,8 @@
 """Shared fixtures: synthetic datasets with a known answer and models trained on them once per session.
 
 The numeric one: a point mass carrying four masses. The image one: the camera plant under three drags, seen only
-through 64 x 64 frames (its autoencoder defaults were chosen on frames of seed 0; these are seed 1).
+through 64 x 64 frames. The autoencoder's defaults were chosen on frames of seed 0 and the camera plant's
+`train.pb_l2` on datasets of seeds 1 and 2 (benchmarks/README.md); the tests' data are seed 5, looked at by no choice.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ IMAGE_TRAIN = {"epochs": 40, "seed": 0}
 @pytest.fixture(scope="session")
 def img_root(tmp_path_factory):
     """DATA/<drag>/<episode>.npz: the camera plant under three drags, 64 x 64 frames, held random forces."""
-    return synthetic.make_image_dataset(tmp_path_factory.mktemp("img") / "data", episodes=5, steps=150, seed=1)
+    return synthetic.make_image_dataset(tmp_path_factory.mktemp("img") / "data", episodes=5, steps=150, seed=5)
 
 
 @pytest.fixture(scope="session")

@@ -212,3 +212,53 @@ def test_control_through_the_camera_drives_the_mass_to_the_goal_picture(img_mode
     assert np.linalg.norm(q - GOAL) < 0.5 * np.linalg.norm(q_zero - GOAL), (q, q_zero)
     logged = load_episode(tmp_path / "run.npz", model.config, encoders=model.autoencoders)
     np.testing.assert_allclose(logged.x, np.stack(runner.log.rows), atol=1e-5)  # the frames were what it encoded
+
+
+MEMORY_CHILD = """
+import resource, sys
+from dpmpb import synthetic
+from dpmpb.data import load_dataset
+from dpmpb.trainer import train
+
+cfg = synthetic.image_config(
+    latent=2,
+    model={"units": [8] * 8},
+    train={"epochs": 1, "structure": "STM", "n_step": 3, "n_burn": 2, "batch": 256},
+    autoencoder={"epochs": 1, "widths": [4, 8], "batch": 64},
+    online={"n_thre": 10, "n_max": 20},
+)
+train(load_dataset(sys.argv[1], cfg), cfg)  # the same shapes, compiled: what is left to grow is the data
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+model = train(load_dataset(sys.argv[2], cfg), cfg)
+after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(before * 1024, after * 1024, model.autoencoders["z"].report["frames"])
+"""
+
+
+@pytest.mark.slow
+def test_twenty_thousand_frames_train_holding_at_most_one_copy_of_them(tmp_path):
+    """20,000 frames of 64 x 64 (246 MB) train with a tiny autoencoder; the peak memory grows by less than them."""
+    import shutil
+    import subprocess
+    import sys
+
+    from dpmpb.data import write_episode
+
+    cfg, rng = synthetic.image_config(latent=2), np.random.default_rng(0)
+    for root, n in (("warm", 3), ("big", 10)):  # 2 x n episodes of 1000 frames
+        for cls, drag in (("c0.5", 0.5), ("c2", 2.0)):
+            for i in range(n):
+                _, tau, frames = synthetic.image_rollout(drag, 1000, rng)
+                x = np.c_[np.full((1000, 2), np.nan), tau]
+                write_episode(tmp_path / root / cls / f"ep{i:02d}.npz", x, cfg, frames={"z": frames})
+    proc = subprocess.run(
+        [sys.executable, "-c", MEMORY_CHILD, str(tmp_path / "warm"), str(tmp_path / "big")],
+        capture_output=True, text=True, timeout=900, check=True,
+    )  # fmt: skip
+    shutil.rmtree(tmp_path)
+    before, after, trained_on = map(int, proc.stdout.split())
+    all_frames = 20_000 * 64 * 64 * 3
+    assert trained_on == 16_000  # 2 of 10 episodes per class held out for validation
+    # Measured: +213 MB, the 197 MB of training frames held once as uint8, and chunks, the validation sample and
+    # the minibatches in flight. A second copy of the frames (or a float copy of them) adds 197 MB or more.
+    assert after - before < all_frames, (after - before) / 2**20

@@ -74,7 +74,7 @@ BAD = {
     ),
     "other version": (
         lambda src, dst: rewrite(src, dst, meta=lambda m: _set(m, "format_version", "99")),
-        f"model format version 99, but this dpmpb (v0.1.0) reads version {FORMAT_VERSION}",
+        f"model format version 99, but this dpmpb (v0.1.0) reads versions 1, {FORMAT_VERSION}",
     ),
     "wrong shape": (
         lambda src, dst: rewrite(src, dst, tensors=lambda t: _set(t, "params/enc/0/w", np.zeros((3, 3), np.float32))),

@@ -295,6 +295,8 @@ def fit(
             perm = rows[rng.permutation(max(len(rows), steps * batch)) % len(rows)][: steps * batch]
             values = []
             for start in range(0, steps, per):
+                if len(values) >= 2:  # without a wait, every segment of the epoch is queued: a second copy of it
+                    values[-2].block_until_ready()
                 idx = perm[start * batch : (start + per) * batch]
                 batches = jnp.asarray(frames[idx].reshape(per, batch, *frames.shape[1:]))
                 params, opt_state, v = _train_segment(spec, params, opt_state, batches)

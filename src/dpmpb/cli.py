@@ -876,6 +876,9 @@ def synthetic(
     episodes: Annotated[int, typer.Option(help="Episodes per mass.", min=1)] = 4,
     steps: Annotated[int, typer.Option(help="Steps per episode.", min=2)] = 200,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    images: Annotated[
+        bool, typer.Option("--images", help="The camera plant instead: three drags, seen only as 64 x 64 frames.")
+    ] = False,
 ) -> None:
     """Write a small synthetic dataset (a point mass on a spring, four masses) to try dpmpb on."""
     from dpmpb import synthetic as syn
@@ -883,10 +886,14 @@ def synthetic(
 
     if policy not in ("random", "feedback"):
         raise DpmpbError(f"--policy must be 'random' or 'feedback', got {policy!r}")
-    syn.make_dataset(output, episodes=episodes, steps=steps, policy=policy, seed=seed)
+    if images:
+        syn.make_image_dataset(output, episodes=episodes, steps=steps, seed=seed)
+    else:
+        syn.make_dataset(output, episodes=episodes, steps=steps, policy=policy, seed=seed)
     if config_out is not None:
-        save_config(syn.config(), config_out)
-    Reporter.terminal().info(f"wrote {len(syn.MASSES) * episodes} episodes to {output}")
+        save_config(syn.image_config() if images else syn.config(), config_out)
+    n = len(syn.DRAGS if images else syn.MASSES) * episodes
+    Reporter.terminal().info(f"wrote {n} episodes to {output}")
 
 
 def _compile_cache() -> None:

@@ -323,7 +323,7 @@ IMAGE_CONFIG = {
         {"name": "tau", "kind": "control", "dim": 2, "min": -1.0, "max": 1.0},
     ],
     "model": {"pb_dim": 2, "units": [32, 32, 32, 32, 32, 32, 32, 32], "mean_variance": False},
-    "train": {"n_step": 10, "n_burn": 5, "batch": 64, "epochs": 60, "lr": 0.003, "l_thre": 0.3, "seed": 0},
+    "train": {"n_step": 10, "n_burn": 5, "batch": 64, "epochs": 60, "lr": 0.003, "l_thre": 0.3, "pb_l2": 0.01},
     "autoencoder": {"epochs": 10},
     "env": {"observation": {}, "action": {"tau": [0, 1]}, "entry": "dpmpb.synthetic:make_camera"},
 }
