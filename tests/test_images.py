@@ -158,7 +158,7 @@ def test_an_autoencoder_is_reused_for_another_model(img_model, img_saved, img_ro
     frames = load_episode(img_root / "c2" / "ep01.npz", cfg).frames["z"].read()[:10]
     np.testing.assert_array_equal(ae.encode(frames), source.encode(frames))
     assert ae.report["val_mse"] == pytest.approx(source.report["val_mse"], rel=1e-5)  # same split, same frames
-    raw["signals"][0]["latent"] = 6
+    raw["signals"][0].update(latent=6, dim=6)
     with pytest.raises(ConfigError, match="cannot encode 'z': it encodes 64 x 64 x 3 frames into 4 latents"):
         train(load_dataset(img_root, config_from_dict(raw)), config_from_dict(raw))
 

@@ -735,7 +735,7 @@ def control(
     from dpmpb.control import Controller
     from dpmpb.modelfile import load_model
     from dpmpb.online import OnlinePBUpdater
-    from dpmpb.runtime import EpisodeLog, GymRobot, Runner, observed_costs, resolve_env
+    from dpmpb.runtime import EpisodeLog, GymRobot, Runner, observed_costs, resolve_robot_env
 
     if pb is not None and adapt:
         raise DpmpbError("--pb and --adapt exclude each other: hold a PB, or adapt it online")
@@ -747,8 +747,7 @@ def control(
     entry = _entry(env)
     terms = _objective_terms(objective, model.config) if objective is not None else model.config.control.objective
     control_cfg = model.config.control.model_copy(update={"objective": terms})
-    env_kwargs = {"render_mode": "rgb_array"} if model.config.images else {}  # cameras outside the observation
-    robot = GymRobot(resolve_env(entry, condition, **env_kwargs), model.config)
+    robot = GymRobot(resolve_robot_env(entry, condition, model.config), model.config)
     first = robot.reset(seed=seed)
     s_first = first.s
     if model.config.images:

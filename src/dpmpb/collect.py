@@ -25,7 +25,7 @@ import numpy as np
 from dpmpb.config import Config
 from dpmpb.errors import ConfigError
 from dpmpb.progress import Reporter
-from dpmpb.runtime import EpisodeLog, GymRobot, Policy, Runner, RunReport, resolve_env
+from dpmpb.runtime import EpisodeLog, GymRobot, Policy, Runner, RunReport, resolve_robot_env
 
 
 def control_bounds(config: Config) -> tuple[np.ndarray, np.ndarray]:
@@ -193,11 +193,9 @@ def collect(
     label = condition or "default"
     results = []
     paths = next_episode_paths(root, label, episodes, suffix or default_suffix(config))
-    # A camera that is not in the observation is rendered: Gymnasium envs render frames in rgb_array mode.
-    env_kwargs = {"render_mode": "rgb_array"} if config.images else {}
     with reporter.steps(f"collecting {label}", episodes * steps) as advance:
         for i, path in enumerate(paths):
-            env = resolve_env(entry, condition, **env_kwargs)
+            env = resolve_robot_env(entry, condition, config)
             robot = GymRobot(env, config)
             robot.reset(seed=seed + i, options=reset_options)
             runner = Runner(

@@ -117,6 +117,22 @@ def resolve_env(entry: str, condition: str | None = None, **kwargs: Any):
     return env
 
 
+def resolve_robot_env(entry: str, condition: str | None, config: Config):
+    """`resolve_env` for `config`'s robot; with image signals in `render_mode="rgb_array"`.
+
+    A camera missing from the observation is then rendered; an env factory without that parameter is made without it
+    (and `GymRobot` refuses it if it has no frames).
+    """
+    if not config.images:
+        return resolve_env(entry, condition)
+    try:
+        return resolve_env(entry, condition, render_mode="rgb_array")
+    except TypeError as err:
+        if "render_mode" not in str(err):
+            raise
+        return resolve_env(entry, condition)
+
+
 class GymRobot(Robot):
     """A Gymnasium environment as a robot: the config's `env` section maps its vectors onto the signals.
 
