@@ -11,7 +11,7 @@ from PIL import Image
 
 from dpmpb import synthetic
 from dpmpb.config import save_config
-from dpmpb.data import load_episode
+from dpmpb.data import load_episode, write_table
 from dpmpb.modelfile import load_model
 from test_cli import last_json, run
 
@@ -86,7 +86,7 @@ def test_collect_writes_frames_and_train_reads_them_back(trained, imgdir, fmt):
     out = f"coll_{fmt}"
     for cond in ("c0.5", "c2"):
         args = ["collect", "--env", "dpmpb.synthetic:make_camera", "--config", "config.yaml", "--condition", cond]
-        run(*args, "--episodes", "2", "--steps", "30", "-o", out, "--format", fmt, cwd=imgdir)
+        run(*args, "--episodes", "3", "--steps", "30", "-o", out, "--format", fmt, cwd=imgdir)
     ep = imgdir / out / "c2" / f"ep001.{fmt}"
     if fmt == "npz":
         with np.load(ep) as z:
@@ -97,7 +97,9 @@ def test_collect_writes_frames_and_train_reads_them_back(trained, imgdir, fmt):
         run("train", "config.yaml", out, "-o", f"{out}.safetensors", "--autoencoder", "model.safetensors", "--json",
             "--epochs", "2", cwd=imgdir)
     )  # fmt: skip
-    assert again["classes"] == ["c0.5", "c2"] and again["autoencoders"]["z"]["val_frames"] == 2 * 30
+    ae = again["autoencoders"]["z"]
+    assert again["classes"] == ["c0.5", "c2"] and ae["reused_from"] == "model.safetensors"
+    assert ae["val_frames"] == 2 * 30 and ae["validation"] == "2 validation episodes"  # measured on these frames
     reused, source = load_model(imgdir / f"{out}.safetensors"), load_model(imgdir / "model.safetensors")
     frame = synthetic.render_frame([0.1, 0.2], 16)[None]
     assert np.array_equal(reused.autoencoders["z"].encode(frame), source.autoencoders["z"].encode(frame))
@@ -114,8 +116,8 @@ def test_control_through_the_camera_toward_a_goal_picture(trained, imgdir):
 
 
 def test_bad_image_input_gives_one_clear_line(trained, imgdir):
-    (imgdir / "bad" / "c1").mkdir(parents=True)
-    shutil.copy(imgdir / "coll_parquet" / "c2" / "ep000.parquet", imgdir / "bad" / "c1" / "ep000.parquet")
+    tau = np.random.default_rng(0).uniform(-1, 1, STEPS)
+    write_table(imgdir / "bad" / "c1" / "ep000.parquet", {"tau_0": tau, "tau_1": tau})  # its frames are missing
     cases = [
         (["train", "config.yaml", "bad", "-o", "x.safetensors"], "no frames of image signal 'z'"),
         (["simulate", "model.safetensors", "bad/c1/ep000.parquet"], "ep000.z/ with PNG files"),

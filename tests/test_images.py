@@ -237,7 +237,7 @@ print(before * 1024, after * 1024, model.autoencoders["z"].report["frames"])
 
 @pytest.mark.slow
 def test_twenty_thousand_frames_train_holding_at_most_one_copy_of_them(tmp_path):
-    """20,000 frames of 64 x 64 (246 MB) train with a tiny autoencoder; the peak memory grows by less than them."""
+    """20,000 frames of 64 x 64 (246 MB) train with a tiny autoencoder; the peak memory grows by one copy of them."""
     import shutil
     import subprocess
     import sys
@@ -257,8 +257,8 @@ def test_twenty_thousand_frames_train_holding_at_most_one_copy_of_them(tmp_path)
     )  # fmt: skip
     shutil.rmtree(tmp_path)
     before, after, trained_on = map(int, proc.stdout.split())
-    all_frames = 20_000 * 64 * 64 * 3
     assert trained_on == 16_000  # 2 of 10 episodes per class held out for validation
-    # Measured: +213 MB, the 197 MB of training frames held once as uint8, and chunks, the validation sample and
-    # the minibatches in flight. A second copy of the frames (or a float copy of them) adds 197 MB or more.
-    assert after - before < all_frames, (after - before) / 2**20
+    one_copy = trained_on * 64 * 64 * 3  # 197 MB: the training frames, held once as uint8 while the autoencoder trains
+    # Measured +223 to +250 MB: that copy, chunks, minibatches in flight, the validation sample, and the allocator.
+    # A second copy of the frames adds 197 MB more, a float copy 786 MB.
+    assert after - before < one_copy + 100e6, f"+{(after - before) / 1e6:.0f} MB"

@@ -55,9 +55,15 @@ def prepare(
         _say_resized(dataset.episodes, sig, reporter)
         if sig.name in reused:
             ae = reused[sig.name]
-            if val_eps:
+            if val_eps:  # its figures on this dataset's validation episodes (else they stay its source's)
                 val, mean = _evaluate(ae, sig, val_eps, _mean_frame(train_eps, sig))
-                ae.report = {**ae.report, "val_mse": val, "mean_frame_mse": mean, "val_frames": _count(val_eps, sig)}
+                ae.report = {
+                    **ae.report,
+                    "val_mse": val,
+                    "mean_frame_mse": mean,
+                    "val_frames": _count(val_eps, sig),
+                    "validation": f"{len(val_eps)} validation episodes",
+                }
                 ae.sample = _sample(val_eps, sig, PREVIEW)
         else:
             ae = _train(sig, train_eps, val_eps, config, reporter)

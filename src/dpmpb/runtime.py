@@ -61,9 +61,8 @@ class Robot(abc.ABC):
     Contract:
     - `period`: the control period in seconds (> 0).
     - `latest()` returns the newest observation (with a frame for each image signal's `camera`), or None while none
-      has arrived; it never blocks. Observations may
-      arrive asynchronously: the loop always takes the newest and treats one that is older than `max_age` (robot
-      time) or already used as stale.
+      has arrived; it never blocks. Observations may arrive asynchronously: the loop always takes the newest and
+      treats one that is older than `max_age` (robot time) or already used as stale.
     - `send(u)` commands `u` `(U,)` (data units, the config's control-signal order, inside their ranges); it returns
       at once.
     - `now()` is the robot's clock in seconds; `wait_until(t)` returns once it has reached `t` (a live robot sleeps,
