@@ -18,8 +18,8 @@ reconstruction.
 
 `Autoencoder` holds one trained autoencoder: `encode` and `decode` are one compiled call per chunk of frames (chunks
 padded to a power of two, so that a handful of shapes is compiled once), `encode_frames` streams an episode's frames
-from disk chunk by chunk. `fit` trains one on frames in memory (Adam; minibatches are drawn on the host, a segment
-of them at a time, so the frames are held once, as uint8).
+from disk chunk by chunk. `fit` trains one on frames in memory (Adam; minibatches are drawn on the host, so the frames
+are held once, as uint8).
 """
 
 from __future__ import annotations
@@ -236,24 +236,16 @@ class _Fit:
         return optax.adam(self.lr)
 
 
-SEGMENT = 256
-"""Frames per compiled call of training: a scan over `SEGMENT // batch` minibatches (the Python loop and the
-transfer happen once per segment, not once per minibatch)."""
-
-
 @functools.partial(jax.jit, static_argnames="spec")
-def _train_segment(spec: _Fit, params, opt_state, batches):
-    """Adam steps over the minibatches `batches` `(K, B, H, W, C)` uint8; returns the losses `(K,)`."""
-    opt = spec.optimizer()
+def _train_step(spec: _Fit, params, opt_state, frames):
+    """One Adam step on the minibatch `frames` `(B, H, W, C)` uint8; returns the loss before it.
 
-    def one(carry, frames):
-        params, opt_state = carry
-        value, grads = jax.value_and_grad(lambda p: frame_errors(p, spec.layout, frames).mean())(params)
-        updates, opt_state = opt.update(grads, opt_state, params)
-        return (optax.apply_updates(params, updates), opt_state), value
-
-    (params, opt_state), values = jax.lax.scan(one, (params, opt_state), batches)
-    return params, opt_state, values
+    One compiled call per minibatch: a `lax.scan` over a segment of minibatches was 5 to 8 times slower per frame
+    on XLA's CPU backend (4.5 to 8.6 against 0.9 ms, interleaved in one process).
+    """
+    value, grads = jax.value_and_grad(lambda p: frame_errors(p, spec.layout, frames).mean())(params)
+    updates, opt_state = spec.optimizer().update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state, value
 
 
 def fit(
@@ -284,24 +276,19 @@ def fit(
     colour = frames[rows[:: max(1, len(rows) // 256)]].mean(axis=(0, 1, 2)) / 255.0
     params["dec"][-1]["b"] = jnp.asarray(np.log(np.clip(colour, 0.01, 0.99) / (1 - np.clip(colour, 0.01, 0.99))))
     opt_state = spec.optimizer().init(params)
-    # Segments of one length (one compiled shape): the epoch is rounded up to whole segments, drawing a few frames
-    # twice, as the trainer fills its last minibatch.
-    n_seg = math.ceil(steps / max(1, SEGMENT // batch))
-    per = math.ceil(steps / n_seg)
-    steps = n_seg * per
     history = []
     with reporter.epochs(label, config.epochs) as advance:
         for epoch in range(config.epochs):
+            # Every minibatch of one shape (one compiled step): the last one is filled up, as the trainer's is.
             perm = rows[rng.permutation(max(len(rows), steps * batch)) % len(rows)][: steps * batch]
             values = []
-            for start in range(0, steps, per):
-                if len(values) >= 2:  # without a wait, every segment of the epoch is queued: a second copy of it
+            for step in range(steps):
+                if len(values) >= 2:  # without a wait every minibatch of the epoch is queued: a second copy of it
                     values[-2].block_until_ready()
-                idx = perm[start * batch : (start + per) * batch]
-                batches = jnp.asarray(frames[idx].reshape(per, batch, *frames.shape[1:]))
-                params, opt_state, v = _train_segment(spec, params, opt_state, batches)
-                values.append(v)
-            row = {"epoch": epoch + 1, "loss": float(jnp.concatenate(values).mean())}
+                chunk = jnp.asarray(frames[np.sort(perm[step * batch : (step + 1) * batch])])
+                params, opt_state, value = _train_step(spec, params, opt_state, chunk)
+                values.append(value)
+            row = {"epoch": epoch + 1, "loss": float(jnp.stack(values).mean())}
             if val is not None and len(val):
                 row["val_loss"] = float(Autoencoder(layout, params).errors(val).mean())
             if not np.isfinite(row["loss"]):
