@@ -149,7 +149,7 @@ def _plot_autoencoders(model, path: Path) -> Path | None:
             continue
         rows += [(f"{name}: frames", ae.sample), (f"{name}: reconstructed", ae.decode(ae.encode(ae.sample)))]
         if "val_mse" in ae.report:
-            figures.append(f"{name}: MSE {ae.report['val_mse']:.4f}, mean frame {ae.report['mean_frame_mse']:.4f}")
+            figures.append(f"{name}: MSE {ae.report['val_mse']:.2g}, mean frame {ae.report['mean_frame_mse']:.2g}")
     if not rows:
         return None
     return plot_frames(rows, path, title="validation frames and their reconstructions; " + "; ".join(figures))
