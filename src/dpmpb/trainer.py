@@ -26,8 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from dpmpb import network, pbspace
+from dpmpb import images, network, pbspace
 from dpmpb.anomaly import AnomalyDetector
+from dpmpb.autoencoder import Autoencoder
 from dpmpb.config import Config
 from dpmpb.data import Dataset, Normalizer
 from dpmpb.errors import DpmpbError
@@ -284,6 +285,10 @@ def inferable(name: str, losses: dict[str, float], persistence: dict[str, float]
 class _Prepared:
     """A dataset split, normalised and cut into windows for training."""
 
+    dataset: Dataset
+    """All episodes, image signals replaced by their latents."""
+    autoencoders: dict[str, Autoencoder]
+    """The image signals' autoencoders by signal name (empty without image signals)."""
     train_ds: Dataset
     val_ds: Dataset
     normalizer: Normalizer
@@ -297,6 +302,8 @@ def _prepare(dataset: Dataset, config: Config, reporter: Reporter) -> _Prepared:
     if not dataset.episodes:
         raise DpmpbError("no episodes to train on")
     train_idx, val_idx = split_validation(dataset, cfg.val_fraction, cfg.seed)
+    # Image signals (SPEC 11): their autoencoders first, on the same split, then every episode with its latents.
+    autoencoders, dataset = images.prepare(dataset, config, train_idx, val_idx, reporter)
     train_ds, val_ds = dataset.subset(train_idx), dataset.subset(val_idx)
     normalizer = Normalizer.fit(train_ds, config)
     x, index = dataset_windows(train_ds, normalizer, config, cfg.stride)
@@ -312,7 +319,7 @@ def _prepare(dataset: Dataset, config: Config, reporter: Reporter) -> _Prepared:
             f"{marked} rows marked disturbed: {len(every) - len(index)} of {len(every)} training windows, those that "
             "would predict them, left out"
         )
-    return _Prepared(train_ds, val_ds, normalizer, x, index, val)
+    return _Prepared(dataset, autoencoders, train_ds, val_ds, normalizer, x, index, val)
 
 
 def _persistence(config: Config, scored: np.ndarray) -> dict[str, float]:
@@ -463,8 +470,9 @@ def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) ->
         outputs=[s.name for s in config.ordered if s.name in kept],
         losses=losses,
         report=report,
+        autoencoders=data.autoencoders,
     )
-    detector, source = calibrate_anomaly(model, dataset)
+    detector, source = calibrate_anomaly(model, data.dataset)
     detector.store()
     report["anomaly_calibration"] = source
     reporter.summary(model)
