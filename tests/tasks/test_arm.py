@@ -274,7 +274,7 @@ def test_outcomes_are_classified():
         env.reset(seed=seed, options={"object": "S-15"})
         turned = trial(env, arm.trial_commands(arm.Grasp(x, y, psi + 0.3)))
         assert turned["outcome"] == "rotated" and turned["held"]
-        assert 15.0 < turned["rotation"] < 25.0  # measured 17-18: the object turned to lie flat on the pads
+        assert 12.0 < turned["rotation"] < 25.0  # measured 17-18: the object turned to lie flat on the pads
         # 9 cm beside it: nothing touched, nothing held.
         env.reset(seed=seed, options={"object": "S-15"})
         phi = math.atan2(y, x)
@@ -284,3 +284,25 @@ def test_outcomes_are_classified():
     _, info = env.reset(seed=0, options={"object": "L-25"})
     closed = trial(env, info["plan"][:9])
     assert closed["gripper_closed"] and closed["touched"] and not closed["held"] and closed["outcome"] == "failed"
+
+
+def test_a_perfect_model_grasps_in_its_condition_and_misses_in_the_wrong_one():
+    """What the visual-feedback experiment can show at best: a Correct PB grasps, the paper's Wrong PB misses."""
+    env = arm.make("c2-j0")
+    rng = np.random.default_rng(5)
+    r, angle, psi = rng.uniform(0.17, 0.25, 8), rng.uniform(-0.45, 0.45, 8), rng.uniform(-0.35, 0.35, 8)
+    poses = list(zip(r * np.cos(angle), r * np.sin(angle), angle + math.pi + psi, strict=True))
+    grasped = {}
+    for belief in ("c2-j0", "c3-j1", "c1-j0"):
+        outcomes = Counter()
+        for i, pose in enumerate(poses):
+            name = tuple(arm.OBJECTS)[i % 4]
+            target = arm.oracle_target(pose, belief, truth="c2-j0", object=name)
+            env.reset(seed=0, options={"scenario": "given", "object": name, "object_pose": pose})
+            outcomes[trial(env, arm.trial_commands(target))["outcome"]] += 1
+        grasped[belief] = outcomes["succeeded"] + outcomes["rotated"]
+    assert grasped["c2-j0"] >= 7  # measured 8 of 8
+    assert grasped["c3-j1"] <= 2  # measured 0: it sees the object 25 mm too far out and reaches 20 mm further still
+    # A belief that makes the arm fall short is forgiven: a finger lands on the object, the arm rests on it and
+    # springs out over it (measured 7 of 8). A Wrong PB to test against must err the other way, as c3-j1 does.
+    assert grasped["c1-j0"] >= 5

@@ -6,51 +6,53 @@ The robot (MJCF in `assets/arm.xml`): a 6-joint arm on a table, about 1.4 times 
 up, upper arm 0.20 m, forearm 0.18 m, 0.13 m from the wrist pitch axis to the grasp point), with a parallel
 gripper whose two coupled fingers open 52 mm. Joints (`JOINTS`): base yaw, shoulder, elbow and wrist pitch, wrist
 tilt, tool roll. Every joint is a position servo of low stiffness (20, 60, 2.5, 4, 2, 2 N m/rad), the elbow the
-softest, as a plastic arm's are: the arm sags under gravity and under what it holds, so the same joint targets put
-the gripper somewhere else than a rigid model says. A fixed camera in front of the table looks down at the
-workspace (64x64 RGB by default): the table, the arm, the gripper and the object, an orange box.
+softest, as a plastic arm's are: the arm sags under gravity and under what it holds, so the same joint targets
+put the gripper somewhere else than a rigid model says. A fixed camera in front of the table looks down at the
+workspace (64x64 RGB by default, `size`): the table, the arm, the gripper and the object, an orange box.
 
-Signals, as the paper's: s = z, the camera's frame (observation `"camera"`, `(H, W, 3)` uint8; an autoencoder turns
-it into the image latent z), and no numeric state (observation `"state"`, length 0). u = theta_ref (action, 7
-values, float32): the six joint targets (rad, `THETA_LOW`..`THETA_HIGH`, clipped inside) and the gripper command,
-0 = open, 1 = closed (it closes at `GRIPPER_CLOSED` and above). One step is one control period of 1 s (the
-paper's 1 Hz): 250 physics steps of 4 ms, the servo set points moving to the new targets over the first 0.5 s.
+Signals, as the paper's: s = z, the camera's frame (observation `"camera"`, `(H, W, 3)` uint8, which an
+autoencoder turns into the image latent z) and no numeric state (observation `"state"`, length 0); u = theta_ref
+(action, 7 values, float32): the six joint targets (rad, `THETA_LOW`..`THETA_HIGH`, clipped inside) and the
+gripper, 0 = open, 1 = closed (closed from `GRIPPER_CLOSED` up). One step is one control period of 1 s (the
+paper's 1 Hz): 250 physics steps of 4 ms, the servos' set points moving to the new targets over the first 0.5 s.
 
-The sag (measured, nominal condition): joint targets from the rigid inverse kinematics (`inverse_kinematics`) for a
-point 0.10 m over the table leave the grasp point 63-73 mm short of it towards the base (64-75 mm holding the
-L-25 block, which weighs 46 g), with the tool tilted 14-19 degrees; at the grasp 2-4 cm lower, still 50-62 mm.
+The sag (measured, c2-j0): the rigid inverse kinematics' joint targets (`inverse_kinematics`) for a point 0.10 m
+over the table leave the grasp point 63-73 mm short of it, towards the base, 0.17-0.33 m out (2.0-2.5 mm more
+holding the 54 g L-25), the tool tilted 14-19 degrees. The trial's script knows how far the arm drops, not how far
+it falls short (`GRASP_SAG`): at its grasp the grasp point is 33-71 mm short, 7-19 degrees tilted.
 
 Objects (`OBJECTS`, reset option `object`, drawn if absent): the paper's L-25, L-15, S-25 and S-15, boxes 110 mm
-(L) or 65 mm (S) long and 35 or 21 mm wide (the paper's 25 and 15 mm scaled by 1.4), 30 mm high.
+(L) or 65 mm (S) long and 35 or 21 mm wide (the paper's 25 and 15 mm scaled by 1.4), 35 mm high.
 
-Conditions, named `c<camera>-j<joints>` (`CONDITIONS`: c1, c2, c3 with j0, j1): j1 offsets every joint's
-calibration by `JOINT_OFFSET` = 3 degrees (the servo holds theta_ref + offset; signs `OFFSET_SIGNS`), which moves
-the gripper at a grasp by 20-25 mm over the table (and 9 mm up); the camera of c1, c2, c3 sits `CAMERA_SHIFT` =
-20 mm apart along x (c2 where the CAD model puts it), which moves the object in a 64x64 frame by 2.6-3.0 pixels
-per 20 mm. The paper used 2 degrees and 10 mm on a real MyCobot; here both are large enough to decide a grasp
-(see below). Unseen: c4-j0 (the camera 20 mm beyond c3) and c2-j2 (twice j1's offsets). c2-j0 is the calibrated
-robot (`NOMINAL_CONDITION`).
+Conditions, `c<camera>-j<joints>` (`CONDITIONS`: c1, c2, c3 with j0, j1). j1 offsets every joint's calibration
+by `JOINT_OFFSET` = 3 degrees (the servo holds theta_ref + offset, signs `OFFSET_SIGNS`): the same commands put the
+gripper 20-24 mm elsewhere over the table at a grasp (and 8-9 mm higher). The cameras c1, c2, c3 sit
+`CAMERA_SHIFT` = 25 mm apart along x (c2 where the CAD model puts it): an object moves by 2.5-3.8 pixels in a 64x64
+frame from one to the next. The paper used 2 degrees and 10 mm on a real MyCobot; here both are large enough to
+decide a grasp (below). Unseen: c2-j0.5 (half j1's offsets) and c4-j0 (the camera 25 mm beyond c3). c2-j0 is the
+calibrated robot (`NOMINAL_CONDITION`).
 
-Phenomenon. A compliant arm cannot grasp an object by reaching where it sees it, but the joint targets that put
-an object down reach it again: the data collection of the paper, without a person (scenario `place`, the
+Phenomenon. A compliant arm does not grasp an object by reaching where it sees it, but the joint targets that put
+an object down reach it again, and the paper collects its data so, without a person (scenario `place`, the
 default). At reset the robot holds the object at home, takes it to a spot drawn from the safe set `TARGET_RANGE`
-(the joint targets of `placement_commands`), puts it down and returns home; the recorded trial then reaches for it
-with the same joint targets, grasps it and brings it home: `trial_commands(target)`, `EPISODE_STEPS` = 17 steps,
-also in `info["plan"]` at reset. `collection_policy(seed)` is that trial as a `policy(s, k) -> u` for the episode
-that `reset(seed=seed)` starts (`episode_target(seed)` is its target), so a recorder that seeds episode i with
-`seed + i` can drive it (`collect(..., lambda i: arm.collection_policy(seed + i), seed=seed)`). Such trials grasp
-the object in every condition (measured: all of 120 episodes, 5 per object and condition). The rigid baseline
-(`rigid_target`: the object located in the frame with the nominal camera model, `locate_object`, then the same
-trial with the rigid inverse kinematics) misses: the sag leaves its gripper 4-6 cm short, where its fingers close
-beside the object or on nothing (c2-j0: none of 16 grasped). The joint offsets and camera shifts decide a grasp too:
-the trial that grasps an object in c2-j1 misses it in c2-j0 (14 of 16), and a camera 20 mm off misleads a
-perception by 20 mm. A finger that lands on the object, rather than beside it, lets the arm rest on it, and the
-arm, no longer sagging, springs outwards towards where a rigid one would be: a grasp that falls short by less than
-the gripper's half-width recovers, one that overshoots does not.
+(`placement_commands`), puts it down and goes home; the recorded trial then reaches for it with the same joint
+targets, grasps it and brings it home: `trial_commands(target)`, `EPISODE_STEPS` = 17 steps, in `info["plan"]` at
+reset. `collection_policy(seed)` is that trial as a `policy(s, k) -> u` for the episode that `reset(seed=seed)`
+starts (`episode_target(seed)` is its spot), so a recorder that seeds episode i with `seed + i` can drive it:
+`collect(..., lambda i: arm.collection_policy(seed + i), seed=seed)`. Measured: all of 120 such trials grasp (5 per
+object and condition; the object's long axis turns by at most 3 degrees). The rigid baseline (`rigid_target`: the
+object located in the frame with the nominal camera model, `locate_object`, 1 mm off in c2; then the same trial for
+that spot) falls short by the sag: in c2-j0 none of 16 grasp, and in 7 of them the fingers never touch the
+object; in c1-j0, whose camera makes the object look 25 mm further out, 8 of 16 grasp; in the other four
+conditions none. The offsets decide a grasp too: c2-j1's trials miss in c2-j0 (14 of 16 fail), and
+`oracle_target` (a perfect model of a condition) grasps every object in c2-j0 believing c2-j0, none believing
+c3-j1 (the paper's Wrong PB). A grasp that falls short is forgiven more than one that overshoots: a finger landing
+on the object lets the arm rest on it, and the arm, no longer sagging, springs out over it; so c2-j0's trials still
+grasp in c2-j1 (14 of 16), and a belief of c1-j0 in c2-j0 grasps 7 of 8.
 
-Scenarios (`options["scenario"]`): `place` (default; `options["target"]` a `Grasp` or (x, y, psi) for the spot, drawn
-if absent), `given` (the object put straight onto the table at `options["object_pose"]` = (x, y, yaw), the arm at
-home: for placing objects at chosen spots, as the paper's evaluation does) and `hold` (the arm at home holding the
+Scenarios (`options["scenario"]`): `place` (default; `options["target"]`, a `Grasp` or (x, y, psi), is the spot,
+drawn if absent), `given` (the object put straight onto the table at `options["object_pose"]` = (x, y, yaw), the
+arm at home: objects at chosen spots, as in the paper's evaluation) and `hold` (the arm at home holding the
 object). Bad options raise `ValueError` naming the known ones.
 
 `info` holds `condition`, `object`, `time` (s since the first observation), `theta` (the joints' true angles,
@@ -59,8 +61,8 @@ rad), `gripper_closed`, `grasp_pos` (the grasp point between the fingers, world,
 `target` (the placement spot, place only), `camera_pos`, and the grasp's ground truth, read at the end of a trial:
 `touched` (the gripper touched the object since the first observation), `held` (the closed fingers both touch it
 and its underside is `LIFTED` above the table), `rotation` (degrees its long axis turned against the gripper since
-the fingers began to close) and `outcome`: `succeeded` (held), `rotated` (held, rotated by more than
-`ROTATED_DEG`) or `failed`, as the paper counts them. At reset, `plan` is the trial's commands `(17, 7)`.
+the fingers began to close) and `outcome`: `succeeded` (held), `rotated` (held, turned more than `ROTATED_DEG`)
+or `failed`, as the paper counts them. At reset, `plan` is the trial's commands `(17, 7)` (place only).
 """
 
 from __future__ import annotations
@@ -167,18 +169,22 @@ def inverse_kinematics(x: float, y: float, z: float, psi: float = 0.0) -> np.nda
 
 # -- conditions ------------------------------------------------------------------------------------------------
 JOINT_OFFSET = math.radians(3.0)
-"""Calibration offset of every joint in `j1` (rad): the servo holds theta_ref + offset where j0 holds theta_ref."""
+"""Calibration offset of every joint in `j1` (rad): the servo holds theta_ref + offset where j0 holds theta_ref.
+The same commands then put the gripper 20-24 mm elsewhere over the table at a grasp."""
 OFFSET_SIGNS = np.array([1.0, -1.0, 1.0, 1.0, -1.0, 1.0])
 """Direction of each joint's offset (the offset is JOINT_OFFSET times these). The shoulder's and the wrist tilt's
 are reversed so that the six add up to a displacement of the gripper over the table: with the shoulder's forward,
 the offset would mostly push the gripper down, where the table would stop it and take its weight, and a compliant
 arm so supported springs back towards where it was aimed, which hides the offset at the grasp."""
 CAMERA_SHIFT = 0.025
-"""Distance (m) between camera positions c1, c2, c3, along the world x axis (away from the base)."""
-JOINT_CONDITIONS = {"j0": 0.0, "j1": JOINT_OFFSET, "j2": 2 * JOINT_OFFSET}
+"""Distance (m) between camera positions c1, c2, c3, along the world x axis (away from the base): an object moves
+by 2.5-3.8 pixels in a 64x64 frame."""
+JOINT_CONDITIONS = {"j0": 0.0, "j0.5": JOINT_OFFSET / 2, "j1": JOINT_OFFSET}
+"""Joint offset (rad, times `OFFSET_SIGNS`) of each joint state."""
 CAMERA_CONDITIONS = {"c1": -CAMERA_SHIFT, "c2": 0.0, "c3": CAMERA_SHIFT, "c4": 2 * CAMERA_SHIFT}
+"""Camera shift along x (m) from where the CAD model puts it, of each camera position."""
 CONDITIONS = tuple(f"{c}-{j}" for c in ("c1", "c2", "c3") for j in ("j0", "j1"))
-UNSEEN = ("c4-j0", "c2-j2")
+UNSEEN = ("c2-j0.5", "c4-j0")
 DEFAULT_CONDITION = "c2-j0"
 NOMINAL_CONDITION = "c2-j0"
 """The calibrated robot: its camera where the CAD model puts it, no joint offsets (what a rigid model assumes)."""
@@ -263,9 +269,10 @@ def draw_target(rng: np.random.Generator) -> Grasp:
 
 
 # -- the simulation ---------------------------------------------------------------------------------------------
-ROTATED_DEG = 15.0
+ROTATED_DEG = 10.0
 """A grasp whose object's long axis turned by more than this (degrees) against the gripper since the fingers began
-to close counts as `rotated`: a finger hit the object's edge or end and swung it."""
+to close counts as `rotated`: a finger hit the object's edge or end and swung it. (The data collection's grasps
+turn it by at most 3 degrees; a closing axis 17 degrees off the object's turns it by 17-18.)"""
 LIFTED = 0.01
 """Height (m) of the object's underside over the table above which a held object counts as lifted."""
 
@@ -309,7 +316,7 @@ class ArmEnv(Rendering, gymnasium.Env):
     """The low-rigidity arm as a Gymnasium environment; see the module docstring for signals and conditions.
 
     Args:
-        condition: one of `CONDITIONS` or `UNSEEN` (any `c1`..`c4` with `j0`..`j2`).
+        condition: one of `CONDITIONS` or `UNSEEN` (any of `CAMERA_CONDITIONS` with any of `JOINT_CONDITIONS`).
         render_mode: `None` or `"rgb_array"`; the camera is rendered for the observation either way (headless
             machines need `MUJOCO_GL=egl`).
         size: (height, width) of the camera frame.
@@ -485,6 +492,11 @@ class ArmEnv(Rendering, gymnasium.Env):
         the options, so `episode_target(seed)` knows the target that `reset(seed=seed)` draws.
         """
         super().reset(seed=seed)
+        info = self._begin(options)
+        return self._obs(), info
+
+    def _begin(self, options: dict[str, Any] | None) -> dict[str, Any]:
+        """Everything `reset` does but the camera frame (which costs as much as the physics): its info."""
         options = dict(options or {})
         unknown = sorted(set(options) - set(RESET_OPTIONS))
         if unknown:
@@ -527,7 +539,7 @@ class ArmEnv(Rendering, gymnasium.Env):
         d.time = 0.0
         info = self._info()
         info["plan"] = None if self.plan is None else self.plan.copy()
-        return self._obs(), info
+        return info
 
     def _take_object(self) -> None:
         """Settle at home, the object put between the open fingers (its width across them), and close them."""
@@ -674,6 +686,39 @@ def rigid_target(frame: np.ndarray, camera: CameraModel | None = None) -> Grasp 
     psi = long_axis + math.pi / 2 - math.atan2(y, x)
     psi = (psi + math.pi / 2) % math.pi - math.pi / 2
     return Grasp(x, y, psi)
+
+
+# -- what a perfect model would do -------------------------------------------------------------------------------
+def oracle_target(
+    pose: tuple[float, float, float],
+    belief: str,
+    truth: str | None = None,
+    object: str = "L-25",
+    tol: float = 0.001,
+    iterations: int = 6,
+) -> Grasp:
+    """The trial target a perfect model of condition `belief` aims at for an object lying at `pose` in `truth`.
+
+    Such a model knows where `belief`'s robot puts an object down for every target (the data collection's own
+    relation); it sees the object in the frame of `truth`'s camera (default: `belief`'s) as lying where, seen from
+    `belief`'s camera, the same picture puts it: `pose` moved by the difference of the two cameras' shifts. The
+    target is found by putting the object down and correcting by the miss until it lands within `tol` (m) of that
+    spot. `trial_commands` of it is the trial of a Correct PB (`truth == belief`) or a Wrong one, without the
+    model's own errors: the best either can do.
+    """
+    shift_belief, _ = parse_condition(belief)
+    shift_truth, _ = parse_condition(truth or belief)
+    x, y, yaw = _table_pose(pose)
+    x += shift_belief - shift_truth
+    env = ArmEnv(belief)
+    target = Grasp(x, y, yaw - math.atan2(y, x))
+    for _ in range(iterations):
+        px, py, pyaw = env._begin({"object": object, "target": target})["object_start"]
+        turn = (yaw - pyaw + math.pi / 2) % math.pi - math.pi / 2  # the box is symmetric under a half turn
+        target = Grasp(target.x + x - px, target.y + y - py, target.psi + turn)
+        if math.hypot(x - px, y - py) < tol:
+            break
+    return target
 
 
 def make(condition: str = DEFAULT_CONDITION, **kwargs: Any) -> ArmEnv:

@@ -1,7 +1,7 @@
 # Low-rigidity arm grasping by visual feedback whatever its joint offsets and camera position (the paper's MyCobot
 # experiment, simulated by dpmpb.tasks.arm). s = z (the camera's image latent), u = theta_ref (6 joint targets in
 # rad, then the gripper: 0 open, 1 closed); 1 Hz, a reach-grasp-return trial is 17 steps. Conditions: cameras c1,
-# c2, c3 (20 mm apart) x joint offsets j0, j1 (3 deg); unseen: c4-j0, c2-j2.
+# c2, c3 (25 mm apart) x joint offsets j0, j1 (3 deg); unseen: c2-j0.5, c4-j0.
 signals:
   - {name: z, kind: image, size: [64, 64], latent: 16, camera: camera}   # the fixed camera's frame (obs "camera")
   - name: theta_ref
