@@ -9,6 +9,7 @@ import re
 from collections import Counter
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
@@ -72,6 +73,9 @@ def test_unknown_condition_names_the_known_ones(name):
         ({"scenario": "given", "object_pose": (0.9, 0.0, 0.0)}, "off the table"),
         ({"target": (0.6, 0.0, 0.0)}, "out of the arm's reach"),
         ({"target": (0.25, float("nan"), 0.0)}, "target must be three finite numbers"),
+        ({"target": "near"}, "target must be three finite numbers"),
+        ({"scenario": "hold", "target": (0.25, 0.0, 0.0)}, "target belongs to scenario 'place', not 'hold'"),
+        ({"object_pose": (0.2, 0.0, 0.0)}, "object_pose belongs to scenario 'given', not 'place'"),
     ],
 )
 def test_bad_reset_options_are_refused_by_name(options, message):
@@ -130,6 +134,17 @@ def test_reset_is_deterministic_and_episode_target_knows_the_spot():
     assert info["time"] == 0.0 and not info["touched"] and info["outcome"] == "failed"
 
 
+def test_collection_policy_drives_a_recorder_that_seeds_episode_i_with_seed_plus_i():
+    """As `dpmpb.collect.collect` does: reset(seed=seed + i), then policy_factory(i) is asked for u at k = 0, 1, ..."""
+    env, seed = arm.make("c3-j1"), 40
+    for i in range(3):
+        obs, info = env.reset(seed=seed + i)
+        policy = arm.collection_policy(seed + i)
+        for k in range(arm.EPISODE_STEPS):
+            obs, _, _, _, info = env.step(policy(obs["state"], k))
+        assert info["outcome"] == "succeeded", (i, info["object"])
+
+
 def test_scenarios_given_and_hold():
     env = arm.make()
     _, info = env.reset(seed=0, options={"scenario": "given", "object": "L-15", "object_pose": (0.22, -0.05, 0.4)})
@@ -151,6 +166,21 @@ def test_step_clips_the_command_and_refuses_non_finite_ones():
     assert np.all(info["theta"][[0, 4, 5]] < arm.THETA_HIGH[[0, 4, 5]] + 0.05)
     with pytest.raises(ValueError, match="finite"):
         env.step(np.full(7, np.nan))
+
+
+def test_the_rigid_inverse_kinematics_is_the_models_own():
+    """The nominal model is the MJCF's geometry: without gravity (a rigid arm) the grasp point lands on target."""
+    env = arm.make()
+    m, d = env.model, env.data
+    for x, y, z, psi in ((0.2, 0.0, 0.05, 0.0), (0.25, 0.12, 0.03, 0.3), (0.31, -0.1, 0.12, -0.3)):
+        d.qpos[env._qpos] = arm.inverse_kinematics(x, y, z, psi)
+        mujoco.mj_kinematics(m, d)
+        np.testing.assert_allclose(d.site_xpos[env._site], (x, y, z), atol=1e-9)
+        closing = d.site_xmat[env._site].reshape(3, 3)[:, 0]  # the fingers' axis
+        assert closing[2] == pytest.approx(0.0, abs=1e-9)
+        assert abs(math.sin(math.atan2(closing[1], closing[0]) - math.atan2(y, x) - psi)) < 1e-9
+    with pytest.raises(ValueError, match="out of reach"):
+        arm.inverse_kinematics(0.6, 0.0, 0.02)
 
 
 # -- the phenomena -----------------------------------------------------------------------------------------------

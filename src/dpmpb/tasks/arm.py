@@ -201,13 +201,13 @@ def parse_condition(name: str) -> tuple[float, float]:
 
 # -- the script: reach, grasp, return ---------------------------------------------------------------------------
 GRASP_REST = 0.022
-"""Height (m) of the grasp point over the table where the fingers close: their tips 8 mm above the table, which
-the tool, tilted 10-14 degrees by the sag, keeps clear of it."""
+"""Height (m) of the grasp point over the table where the fingers close: their tips 7 mm above the table, so that
+the tool, tilted 7-19 degrees by the sag, keeps them (nearly) clear of it."""
 GRASP_SAG = (0.0134, 0.198, 0.89)
 """How far the empty arm sags at the grasp (m): c0 + c1 d + c2 d^2 with d the grasp's distance from the base less
 0.2 m. The script commands the grasp point that much above `GRASP_REST`, so that it comes to rest there (fitted on
-the unloaded arm in the nominal condition: within 0.2 mm for distances of 0.17-0.33 m). It is all the script
-knows of the sag: it leaves the horizontal part, which is larger, alone."""
+the unloaded arm in the nominal condition, 0.17-0.33 m from the base). It is all the script knows of the sag: it
+leaves the horizontal part, which is larger, alone."""
 LIFT = 0.06
 """Height (m) of the commanded grasp point above the grasp's, before and after the grasp: the open fingers pass
 over the object on the way down, and a held object is lifted clear of the table."""
@@ -324,7 +324,9 @@ class ArmEnv(Rendering, gymnasium.Env):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 1}
 
-    def __init__(self, condition: str = DEFAULT_CONDITION, render_mode: str | None = None, size=(64, 64)):
+    def __init__(
+        self, condition: str = DEFAULT_CONDITION, render_mode: str | None = None, size: tuple[int, int] = (64, 64)
+    ):
         shift, offset = parse_condition(condition)
         self.condition = condition
         self.render_mode = render_mode
@@ -435,8 +437,8 @@ class ArmEnv(Rendering, gymnasium.Env):
         """The grasp as it stands: `held`, `rotation` (degrees) and `outcome` (one of `OUTCOMES`).
 
         Held: the gripper is closed, both fingers touch the object and its underside is LIFTED above the table.
-        Rotation: the angle between the object's orientation and the one it would have had if it had moved with
-        the gripper, unturned, since the fingers began to close (0 before they ever closed).
+        Rotation: the angle between the object's long axis and where it would point had the object moved with the
+        gripper, unturned, since the fingers began to close (0 before they ever closed).
         """
         d = self.data
         _, left, right = self._contacts()
@@ -447,7 +449,7 @@ class ArmEnv(Rendering, gymnasium.Env):
         rotation = 0.0
         if self._close_pose is not None:
             # Only the long axis counts: closing fingers also turn the object about it, to lie flat against pads that
-            # the sagging arm holds tilted by 5-15 degrees; that is a grasp, not an object swung by its edge.
+            # the sagging arm holds tilted by up to 19 degrees; that is a grasp, not an object swung by its edge.
             grip0, obj0 = self._close_pose
             expected = d.site_xmat[self._site].reshape(3, 3) @ grip0.T @ obj0[:, 1]
             rotation = float(np.degrees(math.acos(np.clip(expected @ rot[:, 1], -1.0, 1.0))))
@@ -513,6 +515,9 @@ class ArmEnv(Rendering, gymnasium.Env):
             raise ValueError(f"arm reset: unknown scenario {scenario!r}; scenarios are {', '.join(SCENARIOS)}")
         if scenario == "given" and "object_pose" not in options:
             raise ValueError("arm reset: scenario 'given' needs the option object_pose = (x, y, yaw)")
+        for key, wanted in (("target", "place"), ("object_pose", "given")):
+            if key in options and scenario != wanted:
+                raise ValueError(f"arm reset: option {key} belongs to scenario {wanted!r}, not {scenario!r}")
         target = _grasp(options.get("target", drawn_target), "target") if scenario == "place" else None
         pose = _table_pose(options["object_pose"]) if scenario == "given" else None
         self._set_object(name)
@@ -554,7 +559,10 @@ class ArmEnv(Rendering, gymnasium.Env):
         self._settle(1.0)
 
     def step(self, action):
-        """Hold the command `action` = theta_ref `(7,)` (clipped) for one control period."""
+        """Hold the command `action` = theta_ref `(7,)` (clipped) for one control period.
+
+        The reward is 0 (a trial is scored by `info["outcome"]`); an episode never ends by itself.
+        """
         u = np.asarray(action, dtype=float).reshape(7)
         if not np.all(np.isfinite(u)):
             raise ValueError(f"arm: theta_ref must be finite, got {u}")
@@ -570,7 +578,10 @@ class ArmEnv(Rendering, gymnasium.Env):
 
 
 def _triple(value: Any, name: str) -> tuple[float, float, float]:
-    arr = np.asarray(value, dtype=float).ravel()
+    try:
+        arr = np.asarray(value, dtype=float).ravel()
+    except (TypeError, ValueError):
+        arr = np.zeros(0)
     if arr.shape != (3,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"arm reset: {name} must be three finite numbers, got {value!r}")
     return float(arr[0]), float(arr[1]), float(arr[2])
