@@ -30,11 +30,10 @@ def trial(env, commands):
     return info
 
 
-def radial(info_or_xy, point):
-    """Signed distance (m) of `info_or_xy` from `point` along the direction away from the base, and across it."""
-    d = np.asarray(info_or_xy)[:2] - np.asarray(point)[:2]
+def beyond(xy, point):
+    """How far (m) `xy` lies beyond `point` in the direction away from the base (negative: short of it)."""
     out = np.asarray(point)[:2] / np.linalg.norm(np.asarray(point)[:2])
-    return float(d @ out), float(out[0] * d[1] - out[1] * d[0])
+    return float((np.asarray(xy)[:2] - np.asarray(point)[:2]) @ out)
 
 
 # -- contract ----------------------------------------------------------------------------------------------------
@@ -197,9 +196,9 @@ def test_the_arm_sags_so_the_rigid_inverse_kinematics_misses():
                 env.reset(seed=0, options={"scenario": "hold", "object": load})
             info = trial(env, [np.r_[q, float(load != "empty")]] * 2)
             assert info["held"] == (load != "empty")
-            short[load, x], _ = radial(info["grasp_pos"], point)
+            short[load, x] = beyond(info["grasp_pos"], point)
             drop[load, x] = info["grasp_pos"][2] - point[2]
-    # Measured: 63-73 mm short of the point, towards the base, empty; holding the 46 g block 1.7-2.2 mm more.
+    # Measured: 63-73 mm short of the point, towards the base, empty; holding the 54 g block 2.0-2.5 mm more.
     assert max(short.values()) < -0.05
     for x in (0.19, 0.25, 0.31):
         assert short["L-25", x] < short["empty", x] - 0.001
@@ -208,7 +207,7 @@ def test_the_arm_sags_so_the_rigid_inverse_kinematics_misses():
     env.reset(seed=0, options={"scenario": "given", "object_pose": (0.0, -0.28, 0.0)})
     info = trial(env, arm.trial_commands(arm.Grasp(0.28, 0.05, 0.0))[:7])
     assert info["grasp_pos"][2] == pytest.approx(arm.GRASP_REST, abs=1.5e-3)
-    assert radial(info["grasp_pos"], (0.28, 0.05))[0] < -0.05
+    assert beyond(info["grasp_pos"], (0.28, 0.05)) < -0.05
 
 
 def test_the_joint_offset_moves_the_grasp_enough_to_fail():
@@ -227,8 +226,8 @@ def test_the_joint_offset_moves_the_grasp_enough_to_fail():
         moved.append(at[1] - at[0])
     moved = np.array(moved)
     horizontal = np.linalg.norm(moved[:, :2], axis=1)
-    assert horizontal.min() > 0.017  # measured 20-25 mm over the table (and 9 mm up)
-    # The j1 robot's trials miss the object in j0 (measured 11 of 12 failed).
+    assert horizontal.min() > 0.017  # measured 20.5-23.6 mm over the table (and 8-9 mm up)
+    # The j1 robot's trials miss the object in j0 (measured 10 of 12 failed).
     assert outcomes["failed"] >= 9, outcomes
 
 
@@ -246,8 +245,8 @@ def test_the_camera_shift_moves_the_object_in_the_picture():
             shift = rows[b, i] - rows[a, i]
             # Measured 2.5-3.8 px per 25 mm, along the image's rows (the camera moves along x, away from the base).
             assert np.linalg.norm(shift) > 2.3 and shift[0] < -2.3
-        # The nominal camera model sees the object where it is in c2 (within 6 mm; measured 2-5 mm), 25 mm off
-        # along x in c1 and c3.
+        # The nominal camera model sees the object where it is in c2 (within 6 mm; measured 0.6-1.5 mm), 24-26 mm
+        # off along x in c1 and c3.
         assert np.linalg.norm(seen["c2", i]) < 0.006
         assert seen["c3", i][0] == pytest.approx(seen["c2", i][0] - 0.025, abs=0.004)
         assert seen["c1", i][0] == pytest.approx(seen["c2", i][0] + 0.025, abs=0.004)
@@ -269,7 +268,7 @@ def test_data_collection_trials_grasp_what_the_robot_put_down(condition):
                 assert end["object_pos"][2] > 0.1  # brought home, high over the table
     for name in arm.OBJECTS:
         assert outcomes[name, "succeeded"] / 5 >= 0.9, (condition, outcomes)
-    assert max(rotations) < 8.0  # measured at most 5 degrees
+    assert max(rotations) < 8.0  # measured at most 2.8 degrees
 
 
 def test_the_rigid_baseline_rarely_grasps():
@@ -286,9 +285,9 @@ def test_the_rigid_baseline_rarely_grasps():
             outcomes["touched"] += end["touched"]
         results[condition] = outcomes, np.median(errors)
     outcomes, error = results["c2-j0"]
-    assert error < 0.006  # the nominal camera sees the object where it is (measured 4 mm) ...
+    assert error < 0.006  # the nominal camera sees the object where it is (measured 1 mm) ...
     assert outcomes["succeeded"] + outcomes["rotated"] <= 2, outcomes  # ... but the sag: measured none of 16
-    assert outcomes["touched"] <= 12  # and in about half of the trials the fingers never touch it (measured 9 of 16)
+    assert outcomes["touched"] <= 12  # and in about half of the trials the fingers never touch it (touched: 9 of 16)
     for condition in ("c2-j1", "c3-j0"):  # offsets or a camera moved on top of the sag: measured none touched
         assert results[condition][0]["succeeded"] == 0 and results[condition][0]["touched"] <= 1
 
