@@ -327,6 +327,10 @@ def test_a_perfect_model_grasps_in_its_condition_and_misses_in_the_wrong_one():
         for i, pose in enumerate(poses):
             name = tuple(arm.OBJECTS)[i % 4]
             target = arm.oracle_target(pose, belief, truth="c2-j0", object=name)
+            assert abs(target.psi) <= math.pi / 2
+            if belief == "c2-j0":  # its contract: the robot puts the object down where it lies
+                _, placed = env.reset(seed=0, options={"object": name, "target": target})
+                assert np.hypot(*(placed["object_start"][:2] - pose[:2])) < 0.002
             env.reset(seed=0, options={"scenario": "given", "object": name, "object_pose": pose})
             outcomes[trial(env, arm.trial_commands(target))["outcome"]] += 1
         grasped[belief] = outcomes["succeeded"] + outcomes["rotated"]

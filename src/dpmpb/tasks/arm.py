@@ -307,6 +307,11 @@ def build_model() -> mujoco.MjModel:
     return spec.compile()
 
 
+def _fold(angle: float) -> float:
+    """`angle` (rad) folded into [-pi/2, pi/2): a gripper's closing axis, or a box, is the same turned by pi."""
+    return (angle + math.pi / 2) % math.pi - math.pi / 2
+
+
 def _quat_yaw(quat: np.ndarray) -> float:
     w, x, y, z = quat
     return float(math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
@@ -688,15 +693,13 @@ def rigid_target(frame: np.ndarray, camera: CameraModel | None = None) -> Grasp 
     """The rigid baseline's grasp for the object seen in `frame`; None if it is not seen.
 
     The object located with the nominal camera model (or `camera`), the closing axis across its long axis (psi
-    folded into (-pi/2, pi/2]). `trial_commands` of it is the baseline's trial.
+    folded into [-pi/2, pi/2)). `trial_commands` of it is the baseline's trial.
     """
     seen = locate_object(frame, camera)
     if seen is None:
         return None
     x, y, long_axis = seen
-    psi = long_axis + math.pi / 2 - math.atan2(y, x)
-    psi = (psi + math.pi / 2) % math.pi - math.pi / 2
-    return Grasp(x, y, psi)
+    return Grasp(x, y, _fold(long_axis + math.pi / 2 - math.atan2(y, x)))
 
 
 # -- what a perfect model would do -------------------------------------------------------------------------------
@@ -722,11 +725,10 @@ def oracle_target(
     x, y, yaw = _table_pose(pose)
     x += shift_belief - shift_truth
     env = ArmEnv(belief)
-    target = Grasp(x, y, yaw - math.atan2(y, x))
+    target = Grasp(x, y, _fold(yaw - math.atan2(y, x)))
     for _ in range(iterations):
         px, py, pyaw = env._begin({"object": object, "target": target})["object_start"]
-        turn = (yaw - pyaw + math.pi / 2) % math.pi - math.pi / 2  # the box is symmetric under a half turn
-        target = Grasp(target.x + x - px, target.y + y - py, target.psi + turn)
+        target = Grasp(target.x + x - px, target.y + y - py, _fold(target.psi + yaw - pyaw))
         if math.hypot(x - px, y - py) < tol:
             break
     return target
