@@ -31,7 +31,12 @@ def control_bounds(config: Config) -> tuple[np.ndarray, np.ndarray]:
 
 
 def random_motion(config: Config, kind: str = "uniform", step: float = 0.1, seed: int = 0) -> Policy:
-    """A random-motion policy inside the control ranges: `uniform` draws, held draws (`hold`) or a random `walk`.
+    """A random-motion policy inside the config's control ranges (`random_policy` between `control_bounds`)."""
+    return random_policy(*control_bounds(config), kind, step, seed)
+
+
+def random_policy(lo: np.ndarray, hi: np.ndarray, kind: str = "uniform", step: float = 0.1, seed: int = 0) -> Policy:
+    """A random-motion policy inside `[lo, hi]` (`(U,)` each): `uniform` draws, held draws (`hold`) or a random `walk`.
 
     `hold`: a new uniform draw with probability `step` at each step (held for 1 / `step` steps on average), so the
     data also shows the robot settling under a constant command, between the jumps. The next command stays
@@ -40,7 +45,7 @@ def random_motion(config: Config, kind: str = "uniform", step: float = 0.1, seed
     for `step` well above 0.11 at the paper's L_thre = 0.2. `walk`: steps of `step` times the range, reflected at
     the range's ends, so it keeps exploring instead of sticking to a bound.
     """
-    lo, hi = control_bounds(config)
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
     rng = np.random.default_rng(seed)
     if kind == "uniform":
         return lambda s, k: rng.uniform(lo, hi)
