@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import ClassVar
 
 import mujoco
+import numpy as np
 
 
 class Rendering:
@@ -26,6 +27,13 @@ class Rendering:
         """An RGB image `(height, width, 3)` uint8 in `rgb_array` mode; None otherwise."""
         if self.render_mode != "rgb_array":
             return None
+        return self.frame()
+
+    def frame(self) -> np.ndarray:
+        """The camera's current image `(height, width, 3)` uint8, whatever the render mode.
+
+        A camera robot observes it every step; one renderer per env, made on first use.
+        """
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, *self.RENDER_SIZE)
         self._renderer.update_scene(self.data, self._camera())
