@@ -15,6 +15,9 @@ import yaml
 from gymnasium.utils.env_checker import check_env
 
 import dpmpb.tasks as tasks
+from dpmpb.collect import collect
+from dpmpb.config import config_from_dict
+from dpmpb.data import load_dataset
 from dpmpb.errors import ConfigError
 from dpmpb.tasks import cloth
 
@@ -331,6 +334,36 @@ def test_a_recorded_episode_is_safe_and_informative():
     gap = np.abs(states[:, :2] - states[:, 2:4]).max()
     assert 0.01 < gap < 0.3 * np.abs(states[:, :4]).max()
     env.close()
+
+
+class NumericPart(gym.ObservationWrapper):
+    """The cloth's numeric signals alone, for dpmpb's run time before it reads camera frames (branch `imaging`)."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.observation_space = env.observation_space["state"]
+
+    def observation(self, observation):
+        return observation["state"]
+
+
+def test_dpmpb_collect_records_the_policies(tmp_path):
+    # The shipped config without its image signal (and the z term), so that it validates before `imaging` merges.
+    raw = yaml.safe_load((Path(cloth.__file__).parent / "configs" / "cloth.yaml").read_text())
+    raw["signals"] = [s for s in raw["signals"] if s["kind"] != "image"]
+    raw["control"]["objective"] = [t for t in raw["control"]["objective"] if t["signal"] != "z"]
+    config = config_from_dict(raw, "cloth.yaml without z")
+    if "test/ClothNumeric-v0" not in gym.registry:
+        gym.register("test/ClothNumeric-v0", entry_point=lambda condition: NumericPart(cloth.make(condition)))
+    collect("test/ClothNumeric-v0", config, "hard-1", 2, 30, tmp_path, lambda i: cloth.data_policy(10 + i), seed=10)
+    episodes = load_dataset(tmp_path, config).episodes
+    assert [(e.cls, len(e)) for e in episodes] == [("hard-1", 30), ("hard-1", 30)]
+    a, b = (e.x for e in episodes)
+    assert a.shape == (30, 11) and np.abs(a - b).max() > 0.1  # f, l, theta_ref, k_ref; two seeds, two episodes
+    # The recorded commands are the policy's (float32 through the action space), the joints follow them.
+    policy = cloth.data_policy(10)
+    np.testing.assert_allclose(a[:, 8:], [policy(None, k) for k in range(30)], rtol=1e-6, atol=1e-6)
+    assert np.corrcoef(a[:-1, 8], a[1:, 4])[0, 1] > 0.5  # the left shoulder follows theta_ref (one step later)
 
 
 def test_the_benchmark_reports_medians():
