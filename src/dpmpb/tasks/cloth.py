@@ -169,8 +169,8 @@ UNSEEN = ("hard-2",)
 DEFAULT_CONDITION = "hard-1"
 
 DRAG = 0.8
-"""Linear air drag on the cloth, N s/m in all, spread over its vertices: a 0.5 m plate moving face-on at 3 m/s meets
-about 2 N of air (drag coefficient 1.2), which this matches."""
+"""Linear air drag on the cloth, N s/m in all, spread over its vertices: the quadratic drag on a 0.5 m plate moving
+face-on (drag coefficient 1.2) is 0.4 N at 1.5 m/s and 1.6 N at 3 m/s, this gives 1.2 and 2.4 N."""
 ELASTIC_DAMPING = 0.01
 """Internal damping of the foam, s (MuJoCo's elasticity damping, D = damping * K): a damping ratio of about 0.1 on a
 3 Hz bending mode, a lossy foam's."""
@@ -180,8 +180,8 @@ THETA_LOW = np.array([-1.0, 0.0])
 THETA_HIGH = np.array([1.0, 1.2])
 """Upper bounds of theta_ref, rad: the hands stay in front of the torso and the cloth clear of the floor."""
 K_LOW, K_HIGH = 15.0, 150.0
-"""Range of k_ref, N m/rad: from an arm that sags 0.2 rad under its own weight and swings at its resonance
-(about 1.8 Hz) to one that follows the command closely (5.6 Hz)."""
+"""Range of k_ref, N m/rad: from an arm that sags 0.2 rad under its own weight and the cloth's and resonates at
+about 1.8 Hz, near the swings' frequencies, to one that follows the command closely (5.6 Hz)."""
 U_LOW = np.array([*THETA_LOW, K_LOW])
 """Lower bounds of the action (theta_ref, k_ref)."""
 U_HIGH = np.array([*THETA_HIGH, K_HIGH])
@@ -200,6 +200,7 @@ SETTLE_TIME = 2.0
 """Seconds simulated in thick air (SETTLE_DRAG times the drag) at reset: the arms reach the start posture and the
 cloth comes to rest; then 0.5 s in normal air."""
 SETTLE_DRAG = 20.0
+"""Factor on the air drag while settling at reset."""
 
 
 def build_model(condition: str) -> mujoco.MjModel:
@@ -301,7 +302,7 @@ class ClothEnv(Rendering, gymnasium.Env):
         self._drag = m.dof_damping.copy()
         self._theta_ref, self._k_ref = THETA_START.copy(), K_START
         torque = m.actuator_forcerange[self._act]
-        limits = m.jnt_range[self._joints]
+        limits = m.jnt_range[self._joints] + [-0.2, 0.2]  # the joint limits are soft: a margin
         self.observation_space = spaces.Dict(
             {
                 "state": spaces.Box(
