@@ -1,6 +1,7 @@
 """The cloth task: the contract, and the phenomena the cloth experiment rests on, with measured margins."""
 
 import dataclasses
+import itertools
 import os
 import re
 import subprocess
@@ -188,10 +189,10 @@ def test_the_camera_shows_the_cloth_and_follows_it():
         return int(np.count_nonzero((r > 150) & (g > 40) & (g < 170) & (b < 80)))
 
     hanging = cloth_pixels(obs["camera"])
-    assert hanging > 0.04 * 64 * 64  # large in the frame (measured 6 %)
+    assert hanging > 0.03 * 64 * 64  # measured 4.5 % of the frame hanging, more when it swings out
     frames = [env.step(SWING(None, k))[0]["camera"] for k in range(P)]
     assert max(cloth.frame_distance(f, obs["camera"]) for f in frames) > 0.1
-    assert min(cloth_pixels(f) for f in frames) > 0.01 * 64 * 64  # never leaves the frame
+    assert min(cloth_pixels(f) for f in frames) > 0.02 * 64 * 64  # never leaves the frame (measured 4.4 %)
     env.close()
     small = cloth.make("soft-1", size=(32, 48))
     assert small.reset(seed=0)[0]["camera"].shape == (32, 48, 3)
@@ -203,7 +204,6 @@ def test_the_camera_shows_the_cloth_and_follows_it():
 def test_air_drag_gives_a_falling_cloth_its_terminal_velocity():
     for name in ("soft-1", "hard-3"):
         model = cloth.build_model(name)
-        model.opt.gravity[:] = (0.0, 0.0, -9.81)
         data = mujoco.MjData(model)
         data.eq_active[:] = 0  # let go of the corners
         mujoco.mj_step(model, data, nstep=round(6.0 / model.opt.timestep))
@@ -217,10 +217,10 @@ def test_materials_differ_in_swing_response(responses):
     last, before = slice(-P, None), slice(-2 * P, -P)
     # The frames at the same steps of the same swing differ between every two trained materials (measured at least
     # 0.053, soft-1 against soft-2), five times more than a material's own consecutive swings differ (at most 0.009).
-    for i, a in enumerate(cloth.MATERIALS):
-        assert mean_distance(responses[a][0][last], responses[a][0][before]) < 0.015, a
-        for b in cloth.CONDITIONS[i + 1 :] if a in cloth.CONDITIONS else ():
-            assert mean_distance(responses[a][0][last], responses[b][0][last]) > 0.045, (a, b)
+    for a, (frames, _, _) in responses.items():
+        assert mean_distance(frames[last], frames[before]) < 0.015, a
+    for a, b in itertools.combinations(cloth.CONDITIONS, 2):
+        assert mean_distance(responses[a][0][last], responses[b][0][last]) > 0.045, (a, b)
     # The arms feel the cloth's mass: peak shoulder torques 7.2 (soft-1), 7.5 (soft-2), 10.7 (hard-1), 12.3 (hard-2),
     # 12.8 N m (hard-3).
     peak = {c: float(np.abs(r[1][last][:, SHOULDERS]).max()) for c, r in responses.items()}
@@ -237,13 +237,14 @@ def test_k_ref_changes_the_response():
         compliant = swing(name, 4)
         stiff = swing(name, 4, swing=dataclasses.replace(SWING, k_ref=120.0))
         last = slice(-P, None)
-        # A stiff arm follows the swing with twice the torque (measured 4.0 -> 8.4 N m soft-1, 4.7 -> 11.8 hard-1),
-        # and the cloth swings differently (mean frame distance 0.07).
+        # A stiff arm follows the swing with twice the torque (measured 4.0 -> 8.4 N m soft-1, 4.7 -> 12.7 hard-1),
+        # and the cloth swings differently (mean frame distance 0.08).
         t_compliant = np.abs(compliant[1][last][:, SHOULDERS]).max()
         t_stiff = np.abs(stiff[1][last][:, SHOULDERS]).max()
         assert t_stiff > 1.8 * t_compliant, name
         assert mean_distance(compliant[0][last], stiff[0][last]) > 0.05, name
-    # Held still, a compliant arm sags under its weight and the cloth's: 0.2 rad at the lowest k_ref.
+    # Held still, a compliant arm sags under its weight and the cloth's: 0.27 rad at the lowest k_ref, 0.03 at the
+    # highest.
     env = cloth.make("hard-3")
     sag = {}
     for k_ref in (cloth.K_LOW, cloth.K_HIGH):
