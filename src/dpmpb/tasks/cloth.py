@@ -178,10 +178,11 @@ ELASTIC_DAMPING = 0.01
 THETA_LOW = np.array([-1.0, 0.0])
 """Lower bounds of theta_ref (shoulder, elbow pitch), rad."""
 THETA_HIGH = np.array([1.0, 1.2])
-"""Upper bounds of theta_ref, rad: the hands stay in front of the torso and the cloth clear of the floor."""
+"""Upper bounds of theta_ref, rad: the hands stay in front of or above the shoulders, the cloth clear of the floor."""
 K_LOW, K_HIGH = 15.0, 150.0
-"""Range of k_ref, N m/rad: from an arm that sags 0.2 rad under its own weight and the cloth's and resonates at
-about 1.8 Hz, near the swings' frequencies, to one that follows the command closely (5.6 Hz)."""
+"""Range of k_ref, N m/rad: from an arm that sags 0.2-0.3 rad under its own weight and the cloth's (straight
+forward) and resonates at about 1.8 Hz, near the swings' frequencies, to one that follows the command closely
+(5.6 Hz)."""
 U_LOW = np.array([*THETA_LOW, K_LOW])
 """Lower bounds of the action (theta_ref, k_ref)."""
 U_HIGH = np.array([*THETA_HIGH, K_HIGH])
