@@ -201,6 +201,19 @@ def test_the_camera_shows_the_cloth_and_follows_it():
     small.close()  # twice is harmless
 
 
+def test_without_an_opengl_backend_the_error_says_what_to_set():
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "WAYLAND_DISPLAY")}
+    env["DISPLAY"] = ""
+    code = (
+        "from dpmpb.errors import RobotError\n"
+        "from dpmpb.tasks import cloth\n"
+        "try:\n    cloth.make().reset(seed=0)\nexcept RobotError as err:\n    print(err)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "ClothEnv: cannot render offscreen" in out.stdout and "set MUJOCO_GL=egl" in out.stdout
+
+
 def test_air_drag_gives_a_falling_cloth_its_terminal_velocity():
     for name in ("soft-1", "hard-3"):
         model = cloth.build_model(name)

@@ -7,6 +7,8 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
+from dpmpb.errors import RobotError
+
 
 class Rendering:
     """`render()` and `close()` for a Gymnasium env with `model`, `data` and `render_mode` (`None` or "rgb_array").
@@ -35,7 +37,13 @@ class Rendering:
         A camera robot observes it every step; one renderer per env, made on first use.
         """
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, *self.RENDER_SIZE)
+            try:
+                self._renderer = mujoco.Renderer(self.model, *self.RENDER_SIZE)
+            except mujoco.FatalError as err:
+                raise RobotError(
+                    f"{type(self).__name__}: cannot render offscreen ({err}). On a machine without a display set "
+                    "MUJOCO_GL=egl before importing mujoco (Debian packages libegl1 libegl-mesa0)"
+                ) from None
         self._renderer.update_scene(self.data, self._camera())
         return self._renderer.render()
 
