@@ -5,6 +5,9 @@ from __future__ import annotations
 from typing import ClassVar
 
 import mujoco
+import numpy as np
+
+from dpmpb.errors import RobotError
 
 
 class Rendering:
@@ -26,8 +29,21 @@ class Rendering:
         """An RGB image `(height, width, 3)` uint8 in `rgb_array` mode; None otherwise."""
         if self.render_mode != "rgb_array":
             return None
+        return self.frame()
+
+    def frame(self) -> np.ndarray:
+        """The camera's current image `(height, width, 3)` uint8, whatever the render mode.
+
+        A camera robot observes it every step; one renderer per env, made on first use.
+        """
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, *self.RENDER_SIZE)
+            try:
+                self._renderer = mujoco.Renderer(self.model, *self.RENDER_SIZE)
+            except mujoco.FatalError as err:
+                raise RobotError(
+                    f"{type(self).__name__}: cannot render offscreen ({err}). On a machine without a display set "
+                    "MUJOCO_GL=egl before importing mujoco (Debian packages libegl1 libegl-mesa0)"
+                ) from None
         self._renderer.update_scene(self.data, self._camera())
         return self._renderer.render()
 

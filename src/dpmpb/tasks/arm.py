@@ -481,14 +481,8 @@ class ArmEnv(Rendering, gymnasium.Env):
             **self.grasp_state(),
         }
 
-    def _frame(self) -> np.ndarray:
-        if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, *self.RENDER_SIZE)
-        self._renderer.update_scene(self.data, "camera")
-        return self._renderer.render()
-
     def _obs(self) -> dict[str, np.ndarray]:
-        return {"state": np.zeros(0, dtype=np.float32), "camera": self._frame()}
+        return {"state": np.zeros(0, dtype=np.float32), "camera": self.frame()}
 
     # -- Gymnasium API -----------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -573,10 +567,6 @@ class ArmEnv(Rendering, gymnasium.Env):
             raise ValueError(f"arm: theta_ref must be finite, got {u}")
         self._simulate(u)
         return self._obs(), 0.0, False, False, self._info()
-
-    def render(self):
-        """The camera's frame `(height, width, 3)` uint8 in `rgb_array` mode (the observation's); None otherwise."""
-        return self._frame() if self.render_mode == "rgb_array" else None
 
     def _camera(self) -> str:
         return "camera"
