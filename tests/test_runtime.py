@@ -7,7 +7,16 @@ from dpmpb import synthetic
 from dpmpb.data import load_episode
 from dpmpb.errors import ConfigError
 from dpmpb.online import OnlinePBUpdater
-from dpmpb.runtime import EpisodeLog, GymRobot, Observation, Robot, Runner, check_robot, resolve_env
+from dpmpb.runtime import (
+    EpisodeLog,
+    GymRobot,
+    Observation,
+    Robot,
+    Runner,
+    check_robot,
+    resolve_env,
+    wants_info,
+)
 
 CFG = synthetic.config()
 
@@ -119,6 +128,25 @@ def test_stale_or_missing_observations_hold_the_command_and_never_block():
     for k in range(10, 15):
         np.testing.assert_array_equal(robot.sent[k], robot.sent[9])
     np.testing.assert_allclose(robot.sent[15], [0.15, 0.15])
+
+
+def test_a_policy_that_names_info_is_handed_the_observations_info():
+    """A scripted teacher sees what the env reports beside the state (the pose of an object, say); a two-argument
+    policy is called as before."""
+    seen = []
+
+    def teacher(s, k, info):
+        seen.append((k, info["condition"], info["time"]))
+        return np.full(2, 0.1)
+
+    report = Runner(sim_robot("m3"), CFG, policy=teacher).run(5)
+    assert report.steps == 5 and not report.errors
+    assert [k for k, _, _ in seen] == list(range(5)) and {c for _, c, _ in seen} == {"m3"}
+    np.testing.assert_allclose([t for _, _, t in seen], 0.1 * np.arange(5))  # each step's own info
+    robot = ListRobot(lambda k: Observation(np.zeros(4), k * 0.1))  # a robot that reports nothing: empty info
+    assert Runner(robot, CFG, policy=lambda s, k, info=None: np.full(2, len(info))).run(3).errors == []
+    np.testing.assert_array_equal(robot.sent[-1], [0.0, 0.0])
+    assert not wants_info(lambda s, k: s) and wants_info(teacher) and not wants_info(np.add)
 
 
 def test_a_failing_controller_holds_the_last_safe_command(syn_model):

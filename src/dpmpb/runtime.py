@@ -27,8 +27,21 @@ from dpmpb.config import Config, EnvConfig
 from dpmpb.data import DISTURBED, episode_columns, write_table
 from dpmpb.errors import ConfigError, RobotError
 
-Policy = Callable[[np.ndarray, int], np.ndarray]
-"""A policy without a model: (observed state `(S,)`, step) -> control `(U,)` in data units."""
+Policy = Callable[..., np.ndarray]
+"""A policy without a model: `policy(s, k) -> u`, the observed state `(S,)` and the step to the control `(U,)` in data
+units. A policy that also names a parameter `info` (`policy(s, k, info)`) is handed the observation's `info` too (a
+Gymnasium env's `info`: ground truth the state does not carry, such as the pose of an object a scripted teacher
+must see; empty for a robot that reports none)."""
+
+
+def wants_info(policy: Policy) -> bool:
+    """Whether `policy` asks for the observation's `info` (it has a parameter named `info`)."""
+    import inspect
+
+    try:
+        return "info" in inspect.signature(policy).parameters
+    except (TypeError, ValueError):  # a builtin or C callable without a signature: the two-argument form
+        return False
 
 
 # -- the robot interface -----------------------------------------------------------------------------------
@@ -385,6 +398,7 @@ class Runner:
             raise ConfigError("the run time needs a controller or a policy")
         self.robot, self.config, self.model = robot, config, model
         self.controller, self.policy = controller, policy
+        self._policy_info = policy is not None and wants_info(policy)
         self.refs, self.realtime, self.on_step = refs, realtime, on_step
         self.max_age = 1.5 * robot.period if max_age is None else max_age
         self.log = log or EpisodeLog(None, config)
@@ -506,7 +520,8 @@ class Runner:
                 report.errors.append(f"step {k}: controller failed ({type(err).__name__}: {err}); held last command")
         else:
             try:
-                u = np.asarray(self.policy(s_t, k), np.float64)
+                u = self.policy(s_t, k, info=obs.info) if self._policy_info else self.policy(s_t, k)
+                u = np.asarray(u, np.float64)
                 if u.shape != u_last.shape or not np.all(np.isfinite(u)):
                     raise RobotError(f"policy returned {u!r}; expected {u_last.shape[0]} finite values")
             except Exception as err:
