@@ -39,3 +39,38 @@ def syn_dataset(syn_root, syn_config):
 def syn_model(syn_dataset, syn_config):
     """A DPMPB trained on the synthetic masses (structure selection included)."""
     return train(syn_dataset, syn_config)
+
+
+@pytest.fixture
+def virtual_gamepad():
+    """A gamepad that exists only in SDL (the library pygame reads joysticks with): set its axes and buttons.
+
+    Attached through SDL's virtual-joystick API in pygame's own SDL library, so the code under test opens it with
+    pygame as it would a real pad, headless.
+    """
+    import ctypes
+    import glob
+
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    pygame = pytest.importorskip("pygame")
+    found = glob.glob(os.path.join(os.path.dirname(pygame.__file__), "..", "pygame.libs", "libSDL2-2*"))
+    sdl = ctypes.CDLL(found[0] if found else "libSDL2-2.0.so.0")
+    pygame.display.init()
+    pygame.joystick.init()
+    sdl.SDL_JoystickOpen.restype = ctypes.c_void_p
+    index = sdl.SDL_JoystickAttachVirtual(0, 6, 12, 0)  # a plain joystick: 6 axes, 12 buttons, no hat
+    assert index >= 0, "SDL could not attach a virtual joystick"
+    handle = ctypes.c_void_p(sdl.SDL_JoystickOpen(index))
+
+    class Pad:
+        def set_axis(self, axis, value):
+            sdl.SDL_JoystickSetVirtualAxis(handle, axis, ctypes.c_int16(round(max(-1.0, min(1.0, value)) * 32767)))
+
+        def set_button(self, button, pressed):
+            sdl.SDL_JoystickSetVirtualButton(handle, button, ctypes.c_uint8(int(pressed)))
+
+    yield Pad()
+    sdl.SDL_JoystickClose(handle)
+    sdl.SDL_JoystickDetachVirtual(index)
+    pygame.joystick.quit()

@@ -236,6 +236,10 @@ def test_control_with_an_objective_file_and_env_config(trained, workdir):
         (["collect", "--env", "mystery", "-o", "x"], "not a built-in robot"),
         (["collect", "--env", "balance", "-o", "x", "--reset", "push_every"], "--reset 'push_every': write KEY=VALUE"),
         (["collect", "--env", "balance", "-o", "x", "--reset", "push_every=0"], "push_every: 0 must be a whole number"),
+        (
+            ["collect", "--env", "dpmpb/PointMass-v0", "--config", "config.yaml", "-o", "x", "--teach", "gamepad"],
+            "no gamepad",
+        ),
     ],
 )
 def test_bad_input_gives_one_clear_line(trained, workdir, args, expected):

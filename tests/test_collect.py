@@ -124,3 +124,53 @@ def test_cli_collect_passes_reset_options_and_records_the_pushes(tmp_path):
 
     (ep,) = load_dataset(tmp_path, task_config("balance")).episodes
     assert ep.disturbed.sum() == 3
+
+
+def test_gamepad_teacher_moves_the_commands_by_the_sticks(virtual_gamepad):
+    """A real pygame joystick (SDL's virtual one, headless): the left stick's x drives u[0], its y (up) u[1]."""
+    from dpmpb.collect import Gamepad, GamepadTeacher
+
+    pad = Gamepad(deadzone=0.1)
+    assert pad.sticks == (0, 1, 3, 4)
+    teacher = GamepadTeacher(CFG, pad, step=0.25)
+    np.testing.assert_allclose(teacher(None, 0), [0, 0])  # sticks at rest: hold the middle
+    virtual_gamepad.set_axis(0, 1.0)  # right, full
+    virtual_gamepad.set_axis(1, -0.55)  # up, half of the travel past the dead zone
+    np.testing.assert_allclose(teacher(None, 1), [0.5, 0.25], atol=1e-3)  # step * range = 0.5 per full step
+    virtual_gamepad.set_axis(0, 0.05)  # inside the dead zone
+    virtual_gamepad.set_axis(1, 0.0)
+    np.testing.assert_allclose(teacher(None, 2), [0.5, 0.25], atol=1e-3)  # held
+    for k in range(3, 8):
+        virtual_gamepad.set_axis(0, 1.0)
+        u = teacher(None, k)
+    np.testing.assert_allclose(u, [1.0, 0.25], atol=1e-3)  # clipped to the range
+    virtual_gamepad.set_axis(0, 0.0)
+    virtual_gamepad.set_button(0, True)
+    np.testing.assert_allclose(teacher(None, 8), [0, 0])  # button 0 centres
+    assert "button 0: centre" in teacher.help() and "bank" not in teacher.help()  # two dimensions: no banks
+    pad.close()
+
+
+def test_gamepad_banks_reach_every_dimension(virtual_gamepad):
+    from dpmpb.collect import Gamepad, GamepadTeacher
+
+    config = synthetic.config()
+    config = config.model_copy(update={"signals": [*config.states, config.controls[0].model_copy(update={"dim": 6})]})
+    teacher = GamepadTeacher(config, Gamepad(), step=0.5)
+    assert teacher.dims == [0, 1, 2, 3]
+    virtual_gamepad.set_button(5, True)  # next bank: held over two steps, it counts once
+    teacher(None, 0)
+    teacher(None, 1)
+    assert teacher.dims == [4, 5]
+    virtual_gamepad.set_button(5, False)
+    virtual_gamepad.set_axis(0, 1.0)
+    u = teacher(None, 2)
+    np.testing.assert_allclose(u, [0, 0, 0, 0, 1, 0], atol=1e-3)
+
+
+def test_no_gamepad_is_a_clear_error(virtual_gamepad):
+    from dpmpb.collect import Gamepad
+    from dpmpb.errors import RobotError
+
+    with pytest.raises(RobotError, match="no gamepad 1: 1 found"):
+        Gamepad(index=1)

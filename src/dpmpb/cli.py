@@ -525,11 +525,14 @@ def collect(
     step: Annotated[
         float,
         typer.Option(
-            help="walk / keyboard: step as a fraction of each range; hold: probability of a new draw per step."
+            help="walk, keyboard, gamepad: step as a fraction of each range; hold: probability of a new draw per step."
         ),
     ] = 0.1,
     teach: Annotated[
-        str | None, typer.Option(help="Teaching instead of random motion: 'keyboard' or pkg.module:policy.")
+        str | None,
+        typer.Option(
+            help="Teaching instead of random motion: 'keyboard', 'gamepad' (dpmpb[gamepad]) or pkg.module:policy."
+        ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the environment and the random motion.")] = 0,
     realtime: Annotated[bool, typer.Option(help="Run at the control period in wall-clock time.")] = False,
@@ -542,7 +545,7 @@ def collect(
     ] = None,
 ) -> None:
     """Record episodes by random motion or teaching into DATA/<condition>/<episode>.parquet."""
-    from dpmpb.collect import KeyboardTeacher, load_policy, random_motion
+    from dpmpb.collect import Gamepad, GamepadTeacher, KeyboardTeacher, load_policy, random_motion
     from dpmpb.collect import collect as run_collect
     from dpmpb.config import CLASS_NAME
 
@@ -562,6 +565,16 @@ def collect(
             results = run_collect(
                 entry, cfg, condition, episodes, steps, output, lambda i: teacher, seed, True, rep, options
             )
+    elif teach == "gamepad":
+        pad = Gamepad()
+        try:
+            teacher = GamepadTeacher(cfg, pad, step=step)
+            rep.info(f"teaching with the gamepad {pad.name!r}: {teacher.help()}; Ctrl-C ends the episode")
+            results = run_collect(
+                entry, cfg, condition, episodes, steps, output, lambda i: teacher, seed, True, rep, options
+            )
+        finally:
+            pad.close()
     else:
         if teach is not None:
             policy = load_policy(teach, cfg)

@@ -3,7 +3,7 @@
 Random motion (the paper's (1)) draws inside each control range: `uniform` draws a new command every step, `hold`
 keeps each uniform draw for a random number of steps (a new one with probability `step` at each step), `walk` is a
 bounded random walk whose steps are `step` times the range. Teaching (the paper's (2)) is a callable policy
-(`package.module:callable`) or a person at the keyboard.
+(`package.module:callable`), or a person at the keyboard or with a gamepad (`pip install 'dpmpb[gamepad]'`).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from dpmpb.config import Config
-from dpmpb.errors import ConfigError
+from dpmpb.errors import ConfigError, RobotError
 from dpmpb.progress import Reporter
 from dpmpb.runtime import EpisodeLog, GymRobot, Policy, Runner, RunReport, resolve_env
 
@@ -144,6 +144,109 @@ class KeyboardTeacher:
                 i = self.DOWN.index(key)
                 self.u[i] -= self.step * (self.hi[i] - self.lo[i])
             self.u = np.clip(self.u, self.lo, self.hi)
+        return self.u.copy()
+
+
+class Gamepad:
+    """A game controller, read through pygame's joystick module (the optional extra `dpmpb[gamepad]`), never waiting.
+
+    No window is needed: SDL's video driver defaults to "dummy" and joystick events are taken without focus, so it
+    works from a terminal or over SSH. `read()` gives the axes in [-1, 1] (a dead zone of `deadzone` around the rest
+    position reads 0, the rest of the travel is rescaled to stay continuous) and the buttons.
+
+    `sticks` names the axes of the left stick (x, y) and the right stick (x, y): by default (0, 1, 3, 4) on a pad with
+    six or more axes (the Linux layout of Xbox-style pads, whose triggers are axes 2 and 5) and (0, 1, 2, 3)
+    otherwise. Pushing a stick right or down reads positive, as SDL reports it.
+    """
+
+    def __init__(self, index: int = 0, deadzone: float = 0.1, sticks: tuple[int, int, int, int] | None = None):
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+        os.environ.setdefault("SDL_JOYSTICK_ALLOW_BACKGROUND_EVENTS", "1")
+        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+        try:
+            import pygame
+        except ImportError:
+            raise ConfigError("gamepad teaching needs pygame: pip install 'dpmpb[gamepad]'") from None
+        self._pygame = pygame
+        pygame.display.init()
+        pygame.joystick.init()
+        count = pygame.joystick.get_count()
+        if not 0 <= index < count:
+            raise RobotError(
+                f"no gamepad {index}: {count} found (plug one in; on Linux the user needs read access to "
+                "/dev/input/event*)"
+            )
+        self.joystick = pygame.joystick.Joystick(index)
+        self.name = self.joystick.get_name()
+        n_axes = self.joystick.get_numaxes()
+        self.sticks = tuple(sticks) if sticks is not None else ((0, 1, 3, 4) if n_axes >= 6 else (0, 1, 2, 3))
+        if len(self.sticks) != 4 or max(self.sticks) >= n_axes:
+            raise ConfigError(f"gamepad {self.name!r} has {n_axes} axes; sticks {self.sticks} do not fit")
+        self.deadzone = float(deadzone)
+
+    def read(self) -> tuple[np.ndarray, np.ndarray]:
+        """(axes `(n_axes,)` in [-1, 1] with the dead zone applied, buttons `(n_buttons,)` bool), as of now."""
+        self._pygame.event.pump()
+        js = self.joystick
+        axes = np.array([js.get_axis(i) for i in range(js.get_numaxes())], dtype=np.float64)
+        magnitude = np.clip((np.abs(axes) - self.deadzone) / (1.0 - self.deadzone), 0.0, 1.0)
+        buttons = np.array([bool(js.get_button(i)) for i in range(js.get_numbuttons())], dtype=bool)
+        return np.sign(axes) * magnitude, buttons
+
+    def stick_values(self, axes: np.ndarray) -> np.ndarray:
+        """The two sticks `(4,)` from `read()`'s axes: left x, left y, right x, right y."""
+        return axes[list(self.sticks)]
+
+    def close(self) -> None:
+        """Release the controller."""
+        self.joystick.quit()
+
+
+class GamepadTeacher:
+    """A person drives the robot with a gamepad: the sticks move the commands, held between moves.
+
+    The four stick axes (left x, left y, right x, right y) drive four control dimensions at a time, a bank: a full
+    deflection for one step moves a command by `step` times its range (up raises it, right raises it). The
+    shoulder buttons (4 and 5) select the previous and next bank of four dimensions, button 0 centres every command.
+    """
+
+    BANK_DOWN, BANK_UP, CENTRE = 4, 5, 0
+
+    def __init__(self, config: Config, gamepad: Gamepad, step: float = 0.1):
+        self.lo, self.hi = control_bounds(config)
+        self.gamepad = gamepad
+        self.step = float(step)
+        self.u = (self.lo + self.hi) / 2
+        self.bank = 0
+        self._held: np.ndarray | None = None
+
+    @property
+    def dims(self) -> list[int]:
+        """The control dimensions the sticks drive now."""
+        return [i for i in range(4 * self.bank, 4 * self.bank + 4) if i < len(self.lo)]
+
+    def help(self) -> str:
+        """What moves what."""
+        banks = (len(self.lo) + 3) // 4
+        sticks = "sticks (left x, left y, right x, right y) move u[0..3]"
+        if banks > 1:
+            sticks += f", or u[4b..4b+3] in bank b (buttons {self.BANK_DOWN}/{self.BANK_UP}: bank down/up)"
+        return f"{sticks}, button {self.CENTRE}: centre"
+
+    def __call__(self, s: np.ndarray, k: int) -> np.ndarray:
+        """The command after the sticks' and buttons' state now."""
+        axes, buttons = self.gamepad.read()
+        pressed = buttons if self._held is None else buttons & ~self._held  # a press counts once, not while held
+        self._held = buttons
+        banks = (len(self.lo) + 3) // 4
+        if len(buttons) > self.BANK_UP:
+            self.bank = (self.bank + int(pressed[self.BANK_UP]) - int(pressed[self.BANK_DOWN])) % banks
+        if len(buttons) > self.CENTRE and pressed[self.CENTRE]:
+            self.u = (self.lo + self.hi) / 2
+        sticks = self.gamepad.stick_values(axes) * np.array([1.0, -1.0, 1.0, -1.0])  # stick up raises
+        for i, v in zip(self.dims, sticks, strict=False):
+            self.u[i] += v * self.step * (self.hi[i] - self.lo[i])
+        self.u = np.clip(self.u, self.lo, self.hi)
         return self.u.copy()
 
 
