@@ -19,11 +19,12 @@ from typing import Any
 from dpmpb.config import Config, config_from_dict
 from dpmpb.errors import ConfigError
 
-TASKS = ("hand", "wheeled", "balance")
+TASKS = ("hand", "wheeled", "balance", "musclearm")
 GYM_IDS = {
     "dpmpb/Hand-v0": "dpmpb.tasks.hand:make",
     "dpmpb/Wheeled-v0": "dpmpb.tasks.wheeled:make",
     "dpmpb/Balance-v0": "dpmpb.tasks.balance:make",
+    "dpmpb/MuscleArm-v0": "dpmpb.tasks.musclearm:make",
     "dpmpb/PointMass-v0": "dpmpb.synthetic:make",
 }
 """Gymnasium ids of the simulated robots (`gymnasium.make("dpmpb/Hand-v0", condition="hammer")`)."""
