@@ -154,6 +154,12 @@ def test_reset_is_seeded_and_starts_at_rest_in_the_home_posture():
         assert lo <= poses[:, i].min() and poses[:, i].max() <= hi and np.ptp(poses[:, i]) > 0.7 * (hi - lo)
     _, info = env.reset(seed=0)
     assert info["lid_angle"] == pytest.approx(musclearm.LID_OPEN) and not info["closed"] and info["closed_step"] is None
+    assert info["time"] == 0.0 and info["step"] == 0 and info["condition"] == musclearm.DEFAULT_CONDITION
+    assert np.linalg.norm(info["hand_quat"]) == pytest.approx(1.0)
+    hand, elbow = musclearm.ArmModel().points(info["joint_angle"])
+    np.testing.assert_allclose(info["hand_pos"], hand, atol=1e-9)
+    np.testing.assert_allclose(info["elbow_pos"], elbow, atol=1e-9)
+    np.testing.assert_allclose(info["muscle_length"], musclearm.ArmModel.lengths(info["joint_angle"]))
     np.testing.assert_allclose(info["joint_angle"], musclearm.HOME, atol=2e-3)
     hold = musclearm.ArmModel().targets(musclearm.HOME)
     for _ in range(5):
@@ -239,7 +245,7 @@ def test_fast_closes_clearly_sooner_than_slow(demos):
     steps = {style: np.array([run["closed_step"] for run, _ in demos[style]]) for style in STYLES}
     for elbow in ("low", "high"):
         fast, slow = steps[f"fast_{elbow}"], steps[f"slow_{elbow}"]
-        assert fast.max() < slow.min()  # measured 24-29 and 56-62 steps
+        assert fast.max() < slow.min()  # measured 23-29 and 54-64 steps
         assert np.median(slow) - np.median(fast) >= 20  # 4 s; measured about 32 steps (6.4 s)
         assert np.all(slow - fast >= 20)  # box by box
 
@@ -260,14 +266,14 @@ def test_elbow_high_and_low_differ_in_the_elbows_height(demos):
 
 
 def test_the_teachers_commands_are_smooth(demos):
-    """A person's commands: small changes from step to step (at most 13 mm measured), smooth, inside the range."""
+    """A person's commands: small changes from step to step (at most 16 mm measured), smooth, inside the range."""
     for style in STYLES:
         for run, plan in demos[style]:
             du = np.abs(np.diff(run["l_ref"], axis=0))
             assert du.max() < (0.02 if style.startswith("fast") else 0.008), style
             assert np.all(plan.l_ref >= musclearm.L_MIN) and np.all(plan.l_ref <= musclearm.L_MAX)
             # Smooth, not merely small: extrapolating the last change predicts the next command to within a fraction
-            # of one step's change (measured 0.18-0.63 of it, the most for fast reaches to a near box on the left;
+            # of one step's change (measured 0.14-0.63 of it, the most for fast reaches to a near box on the left;
             # a random walk 1.3, uniform draws 1.75).
             assert np.abs(np.diff(run["l_ref"], 2, axis=0)).mean() < 0.75 * du.mean()
 
@@ -315,7 +321,7 @@ def test_the_teacher_needs_the_box_and_says_so():
 def test_the_unseen_style_lies_between_the_trained_ones():
     env, teacher = blind("mid_mid"), musclearm.Teacher(seed=7)
     steps = [musclearm.rollout(env, teacher, 100, **box)["closed_step"] for box in BOXES[:3]]
-    assert all(30 <= s <= 50 for s in steps)  # measured 38-42, between fast (24-29) and slow (56-62)
+    assert all(30 <= s <= 50 for s in steps)  # measured 36-43, between fast (23-29) and slow (54-64)
 
 
 def test_every_corner_of_the_box_range_is_reachable():

@@ -54,12 +54,15 @@ posture against gravity). `dpmpb collect --env musclearm --condition fast_high -
 the same retargeting driven by a gamepad's sticks). `rollout` runs any policy for an episode and returns what the
 experiment scores.
 
-Phenomenon (measured on the seeded set of `tests/tasks/test_musclearm.py`, 10 drawn boxes per style): every
-demonstration closes the lid; the fast styles close it after 24-29 steps, the slow ones after 56-62 (6.4 s later;
-mid: 38-42); during the push the elbow is at z = -0.28 m (low) or -0.19 m (high), 9 cm apart, the speed leaving it
-unchanged. The commands change by at most 13 mm per step (fast, elbow high) and 3-5 mm (slow), smoothly.
-One step with the 64x64 frame costs about 1.2-2 ms on 2 CPU cores (`benchmarks/musclearm.py`: physics 0.55 ms, the
-frame 0.65 ms).
+Phenomenon (measured over the test's seeded set, 5 drawn boxes and 2 corners of BOX_RANGE, and 10 more drawn boxes
+per style): every demonstration closes the lid; the fast styles close it after 23-29 steps, the slow ones after
+54-64 (about 6.4 s later; mid: 36-43); during the push the elbow is at z = -0.28 m (low) or -0.19 m (high), 9 cm
+apart, the speed leaving it unchanged. The commands change by at most 16 mm per step (fast) and 6 mm (slow), and
+smoothly: extrapolating the last change predicts the next command to within 0.14-0.63 of a step's change (a
+random walk: 1.3).
+
+Speed (`benchmarks/musclearm.py`, medians on the shared 2-core VM): a step with its 64x64 frame 2-5 ms, of which
+physics 0.55-0.7 ms and the frame 0.6-4 ms depending on the load; the teacher plans a demonstration in 70-140 ms.
 """
 
 from __future__ import annotations
@@ -396,9 +399,7 @@ class MuscleArmEnv(Rendering, gym.Env):
         self.arm = ArmModel()
         self._hand = m.site("hand").id
         self._elbow = m.site("elbow").id
-        self._hand_body = m.body("forearm").id
         self._lid_qpos = m.joint("lid").qposadr[0]
-        self._lid_dof = m.joint("lid").dofadr[0]
         self._box = m.body("box").mocapid[0]
         n = len(MUSCLES)
         state = gym.spaces.Box(0.0, MAX_TENSION, shape=(n,), dtype=np.float32)
@@ -602,12 +603,13 @@ class Teacher:
     `teacher(s, k, info) -> l_ref` is a run-time policy that asks for the env's `info` (see `dpmpb.runtime.Policy`):
     at k = 0 it reads the box's pose (`info["box_pose"]`, what a person sees) and the style the episode is to show
     (`info["condition"]`, or the `style` given here), draws its own small variations (a person never repeats a
-    motion exactly: speed and elbow within 8 %, onset, where on the lid it pushes) and plans the whole motion as a
-    person moves: a minimum-jerk reach from the start posture to just in front of the open lid, then a
-    minimum-jerk push that carries the hand over the lid's arc until it lies shut under the hand, which then rests
-    there. The hand's path and the elbow's swivel go through the arm's inverse kinematics (`ArmModel`) to joint
-    angles, and those to the muscle targets that hold them against gravity: the retargeting a VR teleoperation
-    system does. It reads nothing else: the commands are smooth functions of time, as a person's are.
+    motion exactly: the duration within 8 %, the elbow's swivel within 0.08 rad, the forearm within 0.1 rad, the
+    onset between 0.6 and 1.4 s, where on the lid it pushes) and plans the whole motion as a person moves: a
+    minimum-jerk reach from the start posture to just in front of the open lid, then a minimum-jerk push that
+    carries the hand over the lid's arc until it lies shut under the hand, which then rests there. The hand's path
+    and the elbow's swivel go through the arm's inverse kinematics (`ArmModel`) to joint angles, and those to the
+    muscle targets that hold them against gravity: the retargeting a VR teleoperation system does. It reads nothing
+    else: the commands are smooth functions of time, as a person's are.
 
     Args:
         style: a style name to show instead of the episode's condition.
@@ -645,7 +647,7 @@ class Teacher:
         swivel = ELBOWS[style.elbow] + 0.08 * j * rng.uniform(-1, 1)
         forearm = FOREARM[style.elbow] + 0.1 * j * rng.uniform(-1, 1)
         onset = 1.0 + 0.4 * j * rng.uniform(-1, 1)
-        along = 0.11 + 0.01 * j * rng.uniform(-1, 1)
+        along = (0.7 + 0.06 * j * rng.uniform(-1, 1)) * LID_LENGTH
         reach, push = 0.45 * duration, 0.55 * duration
         touch = lid_point(box_pose, LID_OPEN, along, _HAND_DEPTH + _TOUCH_CLEARANCE)
         # The reach curves in to meet the lid face-on, as a hand does, rather than sweep across its edge: a quadratic
