@@ -117,6 +117,18 @@ def test_camera_observation_passes_the_checker_and_render_returns_the_same_frame
     assert musclearm.make().render() is None  # no render_mode: nothing for render(), the frame is in obs
 
 
+def test_no_opengl_is_a_clear_error():
+    """Without an OpenGL backend the camera says what to set, instead of mujoco's FatalError."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
+    code = "from dpmpb.tasks import musclearm; musclearm.make().reset(seed=0)"
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "RobotError: musclearm: cannot render the camera" in proc.stderr
+    assert "MUJOCO_GL=egl" in proc.stderr and "observe_camera=False" in proc.stderr
+
+
 def test_config_matches_the_env():
     # Read as YAML, not validated: the image signal's form validates once the image pipeline is in.
     text = resources.files("dpmpb.tasks").joinpath("configs", "musclearm.yaml").read_text()

@@ -77,7 +77,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from dpmpb.errors import ConfigError
+from dpmpb.errors import ConfigError, RobotError
 from dpmpb.tasks._mujoco import Rendering
 
 CONTROL_PERIOD = 0.2
@@ -483,7 +483,14 @@ class MuscleArmEnv(Rendering, gym.Env):
     def _draw(self) -> np.ndarray:
         """Render the camera's frame of the present state (one renderer per env) and keep it for `render()`."""
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, *self.RENDER_SIZE)
+            try:
+                self._renderer = mujoco.Renderer(self.model, *self.RENDER_SIZE)
+            except Exception as err:  # no OpenGL context: say what to set, not mujoco's internals
+                raise RobotError(
+                    f"musclearm: cannot render the camera ({type(err).__name__}: {err}); a headless machine needs "
+                    "MUJOCO_GL=egl (Debian libegl1 libegl-mesa0) set before mujoco is imported, or "
+                    "make(..., observe_camera=False) for the tensions alone"
+                ) from None
         self._renderer.update_scene(self.data, self._camera())
         self._frame = self._renderer.render()
         return self._frame
