@@ -172,14 +172,30 @@ def test_reset_is_seeded_and_starts_at_rest_in_the_home_posture():
     np.testing.assert_allclose(info["hand_pos"], hand, atol=1e-9)
     np.testing.assert_allclose(info["elbow_pos"], elbow, atol=1e-9)
     np.testing.assert_allclose(info["muscle_length"], musclearm.ArmModel.lengths(info["joint_angle"]))
-    np.testing.assert_allclose(info["joint_angle"], musclearm.HOME, atol=2e-3)
-    hold = musclearm.ArmModel().targets(musclearm.HOME)
+    np.testing.assert_allclose(info["joint_angle"], musclearm.HOME, atol=env.start_jitter + 2e-3)
+    np.testing.assert_allclose(info["l_ref"], musclearm.ArmModel().targets(info["joint_angle"]), atol=2e-4)
     for _ in range(5):
-        _, _, _, _, after = env.step(hold)
+        _, _, _, _, after = env.step(info["l_ref"])
     assert np.abs(after["joint_angle"] - info["joint_angle"]).max() < 2e-3  # it stays: settled
     assert after["lid_angle"] == pytest.approx(musclearm.LID_OPEN, abs=1e-3)  # the open lid rests on its stop
     _, shut = env.reset(seed=0, options={"lid": 0.0})
     assert shut["closed"] and shut["closed_step"] == 0
+
+
+def test_trials_from_the_same_box_start_a_little_apart():
+    """A real robot never starts twice in the same posture: seeds move the start by up to START_JITTER per joint,
+    which spreads a teacher's trials a little, as the paper's three trials; without the jitter they coincide."""
+    box = {"box": (0.40, -0.05, 0.2)}
+    env, teacher = blind("fast_low"), musclearm.Teacher(style="fast_low", jitter=0)
+    runs = [musclearm.rollout(env, teacher, 60, seed=s, options=box) for s in range(3)]
+    starts = np.array([r["joint_angle"][0] for r in runs])
+    assert np.ptp(starts, axis=0).max() > 0.01  # rad
+    steps = [r["closed_step"] for r in runs]
+    assert all(steps) and max(steps) - min(steps) <= 2  # reproducible: the same motion, a step apart at most
+    assert np.abs(runs[0]["hand"] - runs[1]["hand"]).max() > 1e-3
+    still = musclearm.make(observe_camera=False, start_jitter=0.0, tension_noise=0.0)
+    a, b = (musclearm.rollout(still, teacher, 30, seed=s, options=box) for s in (0, 1))
+    np.testing.assert_array_equal(a["f"], b["f"])
 
 
 def test_the_style_changes_nothing_in_the_physics():
@@ -203,21 +219,25 @@ def test_muscles_only_pull_and_go_slack_when_their_targets_are_long():
     f = np.array([env.step(rng.uniform(musclearm.L_MIN, musclearm.L_MAX))[0] for _ in range(60)])
     assert f.min() >= 0.0 and f.max() <= musclearm.MAX_TENSION
     assert (f == 0).mean() > 0.05 and (f > 50).mean() > 0.3  # slack muscles read 0, taut ones pull
+    exact = musclearm.make(observe_camera=False, tension_noise=0.0)
+    exact.reset(seed=0)
+    for _ in range(5):
+        obs, *_ = exact.step(musclearm.L_MAX)
+    np.testing.assert_array_equal(obs, np.zeros(10))  # every target longer than its path: all slack, none pushes
     env.reset(seed=0)
     for _ in range(5):
         obs, *_ = env.step(musclearm.L_MAX)
-    np.testing.assert_array_equal(obs, np.zeros(10))  # every target longer than its path: all slack, none pushes
+    assert obs.min() >= 0.0 and obs.max() < 4 * env.tension_noise  # the sensor's noise, never below 0
 
 
 @pytest.mark.parametrize("muscle", range(len(musclearm.MUSCLES)))
 def test_tension_follows_the_target_length(muscle):
     """Shortening one muscle's target by 3 mm at the start posture raises its tension; lengthening it lowers it."""
     env = blind()
-    hold = musclearm.ArmModel().targets(musclearm.HOME)
     tension = {}
     for dl in (-0.003, 0.0, 0.003):
-        env.reset(seed=0)
-        u = hold.copy()
+        _, info = env.reset(seed=0)
+        u = info["l_ref"].copy()
         u[muscle] += dl
         for _ in range(5):
             obs, *_ = env.step(u)
@@ -354,26 +374,27 @@ def test_gamepad_teleop_moves_the_hand_and_the_elbow(virtual_gamepad):
     env = blind()
     obs, info = env.reset(seed=0, options={"box": (0.44, -0.14, 0.0)})
     start = info["hand_pos"]
+    assert np.linalg.norm(start - musclearm.ArmModel().points(musclearm.HOME)[0]) > 1e-3  # a jittered start posture
     virtual_gamepad.set_axis(1, -1.0)  # left stick up: the hand forward, 0.15 m/s for 1 s
     for k in range(5):
-        obs, _, _, _, info = env.step(teleop(obs, k))
+        obs, _, _, _, info = env.step(teleop(obs, k, info))
     np.testing.assert_allclose(teleop.hand - start, [0.15, 0.0, 0.0], atol=2e-3)
     virtual_gamepad.set_axis(1, 0.0)
     for k in range(5, 11):  # the compliant arm catches up with the target
-        obs, _, _, _, info = env.step(teleop(obs, k))
+        obs, _, _, _, info = env.step(teleop(obs, k, info))
     assert np.linalg.norm(info["hand_pos"] - teleop.hand) < 0.01
     hand, elbow = teleop.hand.copy(), info["elbow_pos"][2]
     virtual_gamepad.set_axis(3, 1.0)  # right stick right: the elbow up, the hand where it is
     for k in range(11, 17):
-        obs, _, _, _, info = env.step(teleop(obs, k))
+        obs, _, _, _, info = env.step(teleop(obs, k, info))
     assert info["elbow_pos"][2] - elbow > 0.03
     np.testing.assert_array_equal(teleop.hand, hand)
     assert np.linalg.norm(info["hand_pos"] - hand) < 0.02
     virtual_gamepad.set_axis(3, 0.0)
     virtual_gamepad.set_button(0, True)  # back to the start posture
     for k in range(17, 27):
-        obs, _, _, _, info = env.step(teleop(obs, k))
-    assert np.linalg.norm(info["hand_pos"] - start) < 0.01
+        obs, _, _, _, info = env.step(teleop(obs, k, info))
+    assert np.linalg.norm(info["hand_pos"] - musclearm.ArmModel().points(musclearm.HOME)[0]) < 0.005
 
 
 # -- the camera ---------------------------------------------------------------------------------------------------

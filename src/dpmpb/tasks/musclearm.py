@@ -20,7 +20,8 @@ Signals, as the paper's s = (z, f), u = l_ref:
     z     the camera's frame, (64, 64, 3) uint8 by default (`camera_size`): observation["camera"]; a model encodes it
           into its image latent.
     f     (10) muscle tensions in N, in MUSCLES order: observation["state"]; >= 0 always (a muscle only pulls; 0 when
-          slack), at most MAX_TENSION (800 N); 20-105 N in the start posture, 15-200 N while closing the lid.
+          slack), at most MAX_TENSION (800 N); 20-105 N in the start posture, 15-200 N while closing the lid; read
+          with Gaussian sensor noise (`tension_noise`, 1 N), clipped at 0.
     l_ref (10) muscle target lengths in m, absolute (0.30 with every joint at 0): the action, clipped to
           [L_MIN, L_MAX] (each muscle's path over the joints' ranges, less a full pull's stretch at the short end).
           Shortening one target by 3 mm at the start posture raises that muscle's tension by 19-29 N within a second.
@@ -36,7 +37,8 @@ episode's class. CONDITIONS: slow_low, slow_high, fast_low, fast_high (the paper
 Reset options: "box" = (x, y, yaw) of the box's centre on the desk (m, m, rad; inside `BOX_RANGE`: x 0.34-0.44,
 y -0.14-0.04, yaw -0.4-0.4), drawn uniformly there from `np_random` when not given; "lid" = its starting angle
 (rad, default LID_OPEN). An episode starts at rest in the start posture (`HOME`, the hand in front of the belly,
-4 cm clear of the open lid wherever the box is), holding the targets that keep it there.
+4 cm clear of the open lid wherever the box is), each joint off by up to 0.02 rad drawn per reset (`start_jitter`:
+trials from the same box differ a little, as a real robot's do), holding the targets that keep it there.
 
 `info` (ground truth, for scoring and for a scripted teacher): "condition", "time" (s), "step" (steps since reset),
 "lid_angle" (rad, 0 = shut), "closed" (lid_angle <= CLOSED_ANGLE = 5 deg now), "closed_step" (the first step after
@@ -370,6 +372,9 @@ class MuscleArmEnv(Rendering, gym.Env):
         camera_size: (height, width) of the camera's frame.
         observe_camera: put the frame into the observation (a Dict of "state" and "camera"); False: the observation
             is the state vector alone (no rendering unless asked).
+        start_jitter: half-width (rad) of the uniform offset of every joint of the start posture from HOME, drawn
+            at each reset, so that trials from the same box differ as a real robot's do.
+        tension_noise: standard deviation (N) of the Gaussian noise of the tension sensors.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": round(1 / CONTROL_PERIOD)}
@@ -380,6 +385,8 @@ class MuscleArmEnv(Rendering, gym.Env):
         render_mode: str | None = None,
         camera_size: tuple[int, int] = (64, 64),
         observe_camera: bool = True,
+        start_jitter: float = 0.02,
+        tension_noise: float = 1.0,
     ):
         self.style = Style.parse(condition)
         self.condition = self.style.name
@@ -391,6 +398,12 @@ class MuscleArmEnv(Rendering, gym.Env):
         self.render_mode = render_mode
         self.RENDER_SIZE = size
         self.observe_camera = bool(observe_camera)
+        self.start_jitter, self.tension_noise = float(start_jitter), float(tension_noise)
+        if not (0.0 <= self.start_jitter <= 0.1 and self.tension_noise >= 0.0):
+            raise ConfigError(
+                f"musclearm: start_jitter must be in [0, 0.1] rad and tension_noise >= 0 N, got {start_jitter}, "
+                f"{tension_noise}"
+            )
         self.model = build_model()
         self.data = mujoco.MjData(self.model)
         self.dt = CONTROL_PERIOD
@@ -409,9 +422,7 @@ class MuscleArmEnv(Rendering, gym.Env):
         else:
             self.observation_space = state
         self.action_space = gym.spaces.Box(L_MIN.astype(np.float32), L_MAX.astype(np.float32), dtype=np.float32)
-        self._home_targets = self.arm.targets(HOME)
-        self._settled: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._l_ref = self._home_targets.copy()
+        self._l_ref = self.arm.targets(HOME)
         self._k = 0
         self._closed_step: int | None = None
         self._frame: np.ndarray | None = None
@@ -441,16 +452,10 @@ class MuscleArmEnv(Rendering, gym.Env):
         if not 0.0 <= float(lid) <= LID_OPEN:
             raise ValueError(f"musclearm: reset option lid = {lid} must be in [0, {LID_OPEN:.4f}] rad")
         m, d = self.model, self.data
-        if self._settled is None:
-            self._settled = self._settle()
-        qpos, qvel, act = self._settled
-        mujoco.mj_resetData(m, d)
-        d.qpos[:], d.qvel[:], d.act[:] = qpos, qvel, act
+        start = HOME + self.np_random.uniform(-self.start_jitter, self.start_jitter, len(JOINTS))
+        self._l_ref = self.arm.targets(start)
+        self._settle(start, box)
         d.qpos[self._lid_qpos] = float(lid)
-        d.mocap_pos[self._box] = (box[0], box[1], DESK_Z)
-        d.mocap_quat[self._box] = (math.cos(box[2] / 2), 0.0, 0.0, math.sin(box[2] / 2))
-        self._l_ref = self._home_targets.copy()
-        d.ctrl[:] = self._l_ref - REST_LENGTH
         mujoco.mj_forward(m, d)
         self._box_pose = box
         self._k = 0
@@ -495,22 +500,28 @@ class MuscleArmEnv(Rendering, gym.Env):
         self._frame = self._renderer.render()
         return self._frame
 
-    def _settle(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(qpos, qvel, act) of the arm at rest holding the home targets, the lid open."""
+    def _settle(self, start: np.ndarray, box: np.ndarray) -> None:
+        """Place the box, bring the arm to rest from the joint angles `start` holding `self._l_ref`; time 0."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
-        d.qpos[: len(JOINTS)] = HOME
+        d.mocap_pos[self._box] = (box[0], box[1], DESK_Z)
+        d.mocap_quat[self._box] = (math.cos(box[2] / 2), 0.0, 0.0, math.sin(box[2] / 2))
+        d.qpos[: len(JOINTS)] = start
         d.qpos[self._lid_qpos] = LID_OPEN
-        d.ctrl[:] = self._home_targets - REST_LENGTH
+        d.ctrl[:] = self._l_ref - REST_LENGTH
         d.act[:] = d.ctrl
         mujoco.mj_step(m, d, nstep=round(_SETTLE_TIME / m.opt.timestep))
-        return d.qpos.copy(), np.zeros_like(d.qvel), d.act.copy()
+        d.qvel[:] = 0.0
+        d.time = 0.0
 
     def _lid_angle(self) -> float:
         return float(self.data.qpos[self._lid_qpos])
 
     def _observation(self):
-        tension = np.maximum(-self.data.actuator_force, 0.0).astype(np.float32)
+        tension = -self.data.actuator_force
+        if self.tension_noise > 0:
+            tension = tension + self.np_random.normal(0.0, self.tension_noise, tension.shape)
+        tension = np.clip(tension, 0.0, MAX_TENSION).astype(np.float32)  # a sensor of pull: never below 0
         self._frame = None
         if not self.observe_camera:
             return tension
@@ -539,7 +550,7 @@ class MuscleArmEnv(Rendering, gym.Env):
 
 
 def make(condition: str = DEFAULT_CONDITION, **kwargs: Any) -> MuscleArmEnv:
-    """A new `MuscleArmEnv` for the style `condition`; kwargs: render_mode, camera_size, observe_camera."""
+    """A new `MuscleArmEnv` for the style `condition` (kwargs: those of `MuscleArmEnv`)."""
     return MuscleArmEnv(condition, **kwargs)
 
 
@@ -630,12 +641,12 @@ class Teacher:
         self.jitter = float(jitter)
         self.arm = ArmModel()
         self.plan: Demonstration | None = None
-        self._home_hand = self.arm.points(HOME)[0]
 
     def __call__(self, s: np.ndarray, k: int, info: dict | None = None) -> np.ndarray:
         """The muscle targets l_ref `(10,)` (m) for step `k`; plans the episode at k = 0 from `info`."""
         if k == 0 or self.plan is None:
-            self.plan = self.demonstrate(_box_pose_of(info), self._style_of(info))
+            start = (info or {}).get("joint_angle")
+            self.plan = self.demonstrate(_box_pose_of(info), self._style_of(info), start=start)
         return self.plan.l_ref[min(k, len(self.plan.l_ref) - 1)].copy()
 
     def _style_of(self, info: dict | None) -> Style:
@@ -646,8 +657,13 @@ class Teacher:
             raise ConfigError("the musclearm teacher needs a style: info['condition'] from the env, or Teacher(style=)")
         return Style.parse(name)
 
-    def demonstrate(self, box_pose: np.ndarray, style: Style, steps: int = 150) -> Demonstration:
-        """Plan `steps` steps of a demonstration of `style` for the box at `box_pose` (x, y, yaw)."""
+    def demonstrate(
+        self, box_pose: np.ndarray, style: Style, steps: int = 150, start: np.ndarray | None = None
+    ) -> Demonstration:
+        """Plan `steps` steps of a demonstration of `style` for the box at `box_pose` (x, y, yaw).
+
+        It starts from the joint angles `start` (the start posture the teacher sees; default HOME).
+        """
         j = self.jitter
         rng = self.rng
         duration = SPEEDS[style.speed] * (1 + 0.08 * j * rng.uniform(-1, 1))
@@ -660,8 +676,9 @@ class Teacher:
         # The reach curves in to meet the lid face-on, as a hand does, rather than sweep across its edge: a quadratic
         # Bezier path whose middle control point lies further out along the face's normal.
         via = lid_point(box_pose, LID_OPEN, along, _HAND_DEPTH + _TOUCH_CLEARANCE + _APPROACH)
-        home = self._home_hand
-        qs, q = [], HOME.copy()
+        q = HOME.copy() if start is None else np.asarray(start, dtype=np.float64).reshape(len(JOINTS)).copy()
+        home = self.arm.points(q)[0]
+        qs = []
         for k in range(steps):
             t = (k + 1) * CONTROL_PERIOD - onset  # the posture to reach at the end of step k
             a = float(_min_jerk(t / reach))
@@ -707,7 +724,7 @@ class GamepadTeleop:
     Left stick: the hand forward/back (up/down on the stick) and left/right; right stick: the hand up/down, and the
     elbow's swivel (right raises the elbow); buttons 4 and 5 turn the forearm (supinate, pronate); button 0 takes
     the arm back to the start posture. Speeds at full deflection: `HAND_SPEED`, `SWIVEL_SPEED`, `FOREARM_SPEED`.
-    The hand stays within reach and above the desk. `policy(s, k) -> l_ref`, restarting at k = 0.
+    The hand stays within reach and above the desk. A run-time policy `policy(s, k, info) -> l_ref`.
     """
 
     HAND_SPEED = 0.15
@@ -723,16 +740,19 @@ class GamepadTeleop:
         self.arm = ArmModel()
         self.home()
 
-    def home(self) -> None:
-        """Back to the start posture."""
-        self.q = HOME.copy()
-        self.hand = self.arm.points(HOME)[0]
-        self.swivel, self.forearm = _HOME_SWIVEL, 0.0
+    def home(self, q: np.ndarray | None = None) -> None:
+        """Back to the start posture (or to the joint angles `q` `(5,)`)."""
+        self.q = HOME.copy() if q is None else np.asarray(q, dtype=np.float64).copy()
+        self.hand = self.arm.points(self.q)[0]
+        self.swivel, self.forearm = _HOME_SWIVEL, float(self.q[4])
 
-    def __call__(self, s: np.ndarray, k: int) -> np.ndarray:
-        """The muscle targets l_ref `(10,)` (m) after the sticks and buttons as they are now."""
+    def __call__(self, s: np.ndarray, k: int, info: dict | None = None) -> np.ndarray:
+        """The muscle targets l_ref `(10,)` (m) after the sticks and buttons as they are now.
+
+        At k = 0 it starts from the posture the robot is in (`info["joint_angle"]`, default HOME).
+        """
         if k == 0:
-            self.home()
+            self.home((info or {}).get("joint_angle"))
         axes, buttons = self.gamepad.read()
         if len(buttons) > self.HOME_BUTTON and buttons[self.HOME_BUTTON]:
             self.home()
