@@ -425,7 +425,7 @@ class Config(_Section):
         for name in self.train.keep:
             if name not in names:
                 raise ValueError(f"train.keep: unknown signal {name!r}; signals are {', '.join(names)}")
-            if by_name[name].kind != "state":
+            if by_name[name].kind == "control":
                 raise ValueError(
                     f"train.keep: {name!r} is a control signal; keep lists state signals (for a CTM set "
                     "train.structure: CTM)"

@@ -276,7 +276,7 @@ def inferable(name: str, losses: dict[str, float], persistence: dict[str, float]
     loss = losses[name]
     if loss >= t.l_thre:
         return False
-    if config.signal(name).kind == "state" or t.inferable == "threshold":
+    if config.signal(name).kind != "control" or t.inferable == "threshold":
         return True
     return loss < t.persistence_ratio * persistence[name]
 
@@ -349,7 +349,7 @@ def _select(data: _Prepared, config: Config, reporter: Reporter) -> Selection:
             reporter.info(
                 f"{n!r} kept in the output by train.keep although its L_n {losses[n]:.3f} >= l_thre {cfg.l_thre}"
             )
-    if not any(config.signal(n).kind == "state" for n in kept):
+    if not any(config.signal(n).kind != "control" for n in kept):
         raise DpmpbError(
             f"structure selection kept no state signal (L_n: {_fmt(losses)}, l_thre {cfg.l_thre}); the data may "
             "be too noisy or too short, or train.l_thre too low"
