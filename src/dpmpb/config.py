@@ -273,6 +273,49 @@ class EnvConfig(_Section):
     """Control period in seconds (default: the environment's own step)."""
 
 
+class RosTopic(_Section):
+    """One entry of the topic map: a signal read from (or, for a command, published on) a ROS topic.
+
+    Field syntax per message type: `dpmpb.rosmsg` (and docs/ros.md).
+    """
+
+    signal: str
+    """The signal this entry gives: a state signal under `ros.state`, a control signal under `ros.command`."""
+    topic: str
+    """The ROS topic, e.g. `/joint_states`."""
+    type: str
+    """Message type: `sensor_msgs/JointState`, `std_msgs/Float64MultiArray`, `std_msgs/Float32MultiArray`,
+    `std_msgs/Float64`, `geometry_msgs/Twist`, or (for an image signal) `sensor_msgs/Image` /
+    `sensor_msgs/CompressedImage`; the ROS 2 form `pkg/msg/Type` is accepted too."""
+    field: str | list[str] | None = None
+    """The message field(s) holding the values, e.g. `position`, `data`, `linear`, `[linear.x, angular.z]`; default:
+    the type's usual one (JointState `position`, arrays `data`, Twist `[linear, angular]`)."""
+    index: list[NonNegativeInt] | None = None
+    """Which of the field's values, in signal-dimension order (absent: all of them)."""
+    names: list[str] | None = None
+    """JointState only: the joints by name (looked up in each message's `name` list), instead of `index`."""
+
+
+class RosConfig(_Section):
+    """A live robot on ROS 1, or its logs: which topics give the state signals and take the command."""
+
+    period: PositiveFloat
+    """Control period in seconds: the node's loop, and the step of episodes imported from bags."""
+    state: list[RosTopic] = Field(default_factory=list)
+    """Topics giving the state signals (every state signal exactly once)."""
+    command: list[RosTopic] = Field(default_factory=list)
+    """Topics taking the control signals (every control signal exactly once): published live, read back from bags."""
+    namespace: str = "/dpmpb"
+    """Prefix of the node's own topics: `<ns>/pb`, `<ns>/condition`, `<ns>/anomaly`, `<ns>/anomaly/<signal>`,
+    `<ns>/prediction/<signal>` (published) and `<ns>/hold` (a class name holds its p, an empty string releases it)."""
+    node: str = "dpmpb"
+    """The node's name."""
+    max_age: PositiveFloat | None = None
+    """An observation older than this (s) counts as stale (default: 1.5 periods)."""
+    flush_every: PositiveInt = 20
+    """The episode file is rewritten (atomically) every this many steps, and at the end."""
+
+
 class Config(_Section):
     """A whole dpmpb configuration."""
 
@@ -290,6 +333,8 @@ class Config(_Section):
     """Anomaly Detector."""
     env: EnvConfig | None = None
     """Gymnasium environment mapping (for `control`, `collect`)."""
+    ros: RosConfig | None = None
+    """ROS topic map (for `dpmpb ros ...` and `dpmpb import bag`)."""
 
     @model_validator(mode="after")
     def _consistent(self) -> Config:
@@ -321,6 +366,8 @@ class Config(_Section):
                         raise ValueError(f"env.{side}.{name}: signal {name!r} is a {sig.kind} signal, not {kind}")
                     if len(idx) != sig.dim:
                         raise ValueError(f"env.{side}.{name}: {len(idx)} indices but signal has dim {sig.dim}")
+        if self.ros is not None:
+            _check_ros(self.ros, self.signals)
         return self
 
     # -- views used everywhere -------------------------------------------------------------------------
@@ -395,6 +442,123 @@ def _check_term(section: str, i: int, t: ObjectiveTerm, by_name: dict[str, Signa
             raise ValueError(f"{where}: ref has {len(ref)} values but signal {sig.name!r} has dim {sig.dim}")
 
 
+def _check_ros(ros: RosConfig, signals: list[Signal]) -> None:
+    """Refuse every topic-map entry that could not work, naming it (`ros.state[1] (vel)`)."""
+    from dpmpb import rosmsg
+
+    by_name = {s.name: s for s in signals}
+    seen: dict[str, str] = {}
+    topic_types: dict[str, str] = {}
+    for section, kind in (("state", "state"), ("command", "control")):
+        for i, e in enumerate(getattr(ros, section)):
+            where = f"ros.{section}[{i}] ({e.signal})"
+            if e.signal not in by_name:
+                raise ValueError(f"{where}: unknown signal {e.signal!r}; signals are {', '.join(by_name)}")
+            sig = by_name[e.signal]
+            image_signal = sig.kind == "image"
+            if sig.kind != kind and not (image_signal and section == "state"):
+                raise ValueError(
+                    f"{where}: {e.signal!r} is a {sig.kind} signal; ros.{section} maps {kind} signals"
+                    + (" (commands go under ros.command)" if section == "state" else " (sensors go under ros.state)")
+                )
+            if e.signal in seen:
+                raise ValueError(f"{where}: signal {e.signal!r} is mapped twice (also in {seen[e.signal]})")
+            seen[e.signal] = where
+            msg_type = rosmsg.lookup(e.type)
+            if msg_type is None:
+                raise ValueError(f"{where}: unknown message type {e.type!r}; supported: {', '.join(rosmsg.TYPES)}")
+            if topic_types.setdefault(e.topic, msg_type.name) != msg_type.name:
+                raise ValueError(
+                    f"{where}: topic {e.topic} is also mapped as {topic_types[e.topic]}; one topic has one type"
+                )
+            if msg_type.image is not None:
+                if not image_signal:
+                    raise ValueError(
+                        f"{where}: {msg_type.name} carries camera frames, but {e.signal!r} is a numeric {sig.kind} "
+                        f"signal (dim {sig.dim}); map it onto an image signal ({{name: z, kind: image, size: [64, 64], "
+                        "latent: 16})"
+                    )
+                if e.field is not None or e.index is not None or e.names is not None:
+                    raise ValueError(f"{where}: an image message takes no field, index or names")
+                continue
+            if image_signal:
+                raise ValueError(
+                    f"{where}: {e.signal!r} is an image signal; map it to sensor_msgs/Image or CompressedImage"
+                )
+            _check_fields(where, e, msg_type, sig)
+    missing = [s.name for s in signals if s.name not in seen]
+    if missing:
+        raise ValueError(
+            f"ros: no topic for signal(s) {', '.join(missing)}; every state signal needs a ros.state entry and every "
+            "control signal a ros.command entry"
+        )
+    _check_command_topics(ros)
+
+
+def _check_fields(where: str, e: RosTopic, msg_type, sig: Signal) -> None:
+    from dpmpb import rosmsg
+
+    fields = rosmsg.field_list(msg_type, e.field)
+    if not fields:
+        raise ValueError(f"{where}: field is empty; {msg_type.name} has {', '.join(msg_type.fields())}")
+    for f in fields:
+        if f not in msg_type.fields():
+            close = difflib.get_close_matches(f, msg_type.fields(), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ValueError(
+                f"{where}: {msg_type.name} has no field {f!r}{hint} (its fields: {', '.join(msg_type.fields())})"
+            )
+    if len(fields) > 1 and rosmsg.fixed_length(msg_type, fields) is None:
+        raise ValueError(f"{where}: a list of fields may only hold fixed-size ones; {', '.join(fields)} has an array")
+    if e.names is not None:
+        if msg_type.name != "sensor_msgs/JointState":
+            raise ValueError(f"{where}: names selects joints of a sensor_msgs/JointState, not of {msg_type.name}")
+        if e.index is not None:
+            raise ValueError(f"{where}: give index or names, not both")
+        count, what = len(e.names), "names"
+    elif e.index is not None:
+        if len(set(e.index)) != len(e.index):
+            raise ValueError(f"{where}: index {e.index} repeats a value")
+        n = rosmsg.fixed_length(msg_type, fields)
+        bad = [i for i in e.index if n is not None and i >= n]
+        if bad:
+            raise ValueError(f"{where}: index {bad[0]} is out of range: {', '.join(fields)} has {n} value(s)")
+        count, what = len(e.index), "indices"
+    else:
+        count, what = rosmsg.fixed_length(msg_type, fields), "values"
+        if count is None:  # all of an array: its length is checked when a message arrives
+            return
+    if count != sig.dim:
+        raise ValueError(f"{where}: {count} {what} but signal {sig.name!r} has dim {sig.dim}")
+
+
+def _check_command_topics(ros: RosConfig) -> None:
+    """Entries that share a command topic must write disjoint parts of it."""
+    from dpmpb import rosmsg
+
+    parts: dict[tuple[str, str], list[tuple[str, list[int] | None]]] = {}
+    for e in ros.command:
+        msg_type = rosmsg.lookup(e.type)
+        if e.names is not None:
+            raise ValueError(f"ros.command ({e.signal}): names selects joints of received messages; use index")
+        for f in rosmsg.field_list(msg_type, e.field):
+            n = msg_type.length(f)
+            idx = e.index if n is None else list(range(n)) if e.index is None else e.index
+            parts.setdefault((e.topic, f), []).append((e.signal, idx))
+    for (topic, f), entries in parts.items():
+        if len(entries) < 2:
+            continue
+        if any(idx is None for _, idx in entries):
+            names = ", ".join(s for s, _ in entries)
+            raise ValueError(f"ros.command: {names} all write {topic} {f}; give each an index into it")
+        taken: dict[int, str] = {}
+        for signal, idx in entries:
+            for i in idx:
+                if i in taken:
+                    raise ValueError(f"ros.command: {signal} and {taken[i]} both write {topic} {f}[{i}]")
+                taken[i] = signal
+
+
 # -- loading ---------------------------------------------------------------------------------------------
 def _fields(model: type[BaseModel]) -> list[str]:
     return list(model.model_fields)
@@ -409,8 +573,9 @@ def _describe_loc(loc: tuple[Any, ...], raw: Any) -> str:
             label = f"[{key}]"
             if isinstance(node, list) and key < len(node):
                 item = node[key]
-                if isinstance(item, dict) and isinstance(item.get("name"), str):
-                    label += f" ({item['name']})"
+                label_key = next((k for k in ("name", "signal") if isinstance(item, dict) and k in item), None)
+                if label_key is not None and isinstance(item[label_key], str):
+                    label += f" ({item[label_key]})"
                 node = item
             else:
                 node = None
@@ -431,6 +596,9 @@ _SECTIONS = {
     "control": ControlConfig,
     "anomaly": AnomalyConfig,
     "env": EnvConfig,
+    "ros": RosConfig,
+    "state": RosTopic,
+    "command": RosTopic,
     "signals": Signal,
     "objective": ObjectiveTerm,
 }
