@@ -21,6 +21,22 @@ fi
 if ! command -v g++ >/dev/null; then
   apt_install "the controller's native kernels" g++
 fi
+# The optional extras the tests exercise: rosbags (bag import/export) and rerun-sdk (the live view).
+python -m pip install --quiet --disable-pip-version-check -e '.[test,ros,view]'
+# ROS 1 (rospy, a master, Debian's rosbag) for the live-node tests. Debian builds these packages for its own Python
+# 3.11; the venv (Python 3.11 too) sees them through a .pth file that appends Debian's dist-packages to sys.path, so
+# the venv's own numpy, yaml, Pillow come first.
+ROS_DEBS="python3-rospy python3-rosmaster python3-std-msgs python3-sensor-msgs python3-geometry-msgs python3-rosbag"
+if ! /usr/bin/python3 -c 'import rospy, rosmaster, rosbag, sensor_msgs.msg, geometry_msgs.msg' 2>/dev/null; then
+  apt_install "the ROS node and bag tests" $ROS_DEBS
+fi
+site=$(python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+echo /usr/lib/python3/dist-packages > "$site/ros-dist-packages.pth"
+if python -c 'import rospy, rosbag, numpy, sys; sys.exit(not numpy.__file__.startswith(sys.prefix))' 2>/dev/null; then
+  export DPMPB_REQUIRE_ROS=1  # installed: the ROS tests must run, a failed import fails them instead of skipping
+else
+  echo "warning: ROS 1 Python packages unusable from .venv; the ROS tests will be skipped" >&2
+fi
 ruff check .
 ruff format --check .
 python -m pytest -q "$@"

@@ -43,6 +43,31 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object as 
 ModelArg = Annotated[Path, typer.Argument(metavar="MODEL", help="Model file.")]
 StreamArg = Annotated[Path, typer.Argument(help="Episode file streamed step by step.")]
 InitOpt = Annotated[str | None, typer.Option(help="Initial p: 'mean', 'zeros' or a class (default: online.init).")]
+ViewOpt = Annotated[
+    str | None,
+    typer.Option("--view", help="Live view: 'rerun' (the Rerun viewer) or 'rerun:FILE.rrd' (save a recording)."),
+]
+
+
+def _open_view(spec: str | None, model):
+    """(the Rerun view of `--view`, the model's anomaly detector for its thresholds), or (None, None)."""
+    if spec is None:
+        return None, None
+    from dpmpb.view import RerunView
+
+    detector = None
+    if model.anomaly:
+        from dpmpb.anomaly import AnomalyDetector
+
+        detector = AnomalyDetector.from_model(model)
+    return RerunView(spec, model), detector
+
+
+def _close_view(viewer, rep: Reporter) -> None:
+    if viewer is not None:
+        viewer.close()
+        if viewer.path is not None:
+            rep.info(f"Rerun recording written to {viewer.path}")
 
 
 def _reporter(as_json: bool, quiet: bool = False) -> Reporter:
@@ -297,9 +322,14 @@ def adapt(
     output: Annotated[Path | None, typer.Option("-o", "--output", help="Write the PB trajectory CSV here.")] = None,
     save: Annotated[bool, typer.Option("--save", help="Write the final p into the model file.")] = False,
     init: InitOpt = None,
+    view: ViewOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Stream an episode through the Online PB Updater: PB, nearest class and prediction error as it adapts."""
+    """Stream an episode through the Online PB Updater: PB, nearest class and prediction error as it adapts.
+
+    With `--view`, every step's PB, class and observation go to Rerun, beside the one-step predictions (and anomaly
+    scores) of the final PB.
+    """
     from dpmpb.data import load_episode
     from dpmpb.modelfile import load_model, save_model
     from dpmpb.online import write_trajectory
@@ -309,6 +339,8 @@ def adapt(
     rep = _reporter(as_json)
     results = _stream(model, ep, init, rep, live=True)
     last = results[-1]
+    if view is not None:
+        _view_adaptation(view, model, ep, results, rep)
     if output is not None:
         write_trajectory(output, results)
         rep.info(f"PB trajectory written to {output}")
@@ -319,6 +351,28 @@ def adapt(
     rep.info(f"final PB {np.array2string(last.p, precision=3)}: {last.cls} (distance {last.distance:.3f})")
     if as_json:
         _emit(_recognition(results))
+
+
+def _view_adaptation(view: str, model, episode, results, rep: Reporter) -> None:
+    """The online adaptation of `adapt`, step by step, in Rerun (predictions and scores with the final PB)."""
+    viewer, detector = _open_view(view, model)
+    pred = model.one_step(episode.x, results[-1].p)
+    slices = model.output_slices()
+    states = [n for n in model.outputs if model.config.signal(n).kind == "state"]
+    scores_at: dict[int, dict[str, float]] = {}
+    limits: dict[str, float] = {}
+    if detector is not None:
+        det = detector.detect(episode.x, results[-1].p)
+        limits = {"_all": det.threshold, **det.thresholds}
+        for i, row in enumerate(det.steps):
+            scores_at[int(row)] = {"_all": det.distances[i], **{k: v[i] for k, v in det.per_signal.items()}}
+    for r in results:
+        t = r.step
+        prediction = {n: pred[t - 1, slices[n]] for n in states} if t > 0 else {}
+        viewer.step(
+            t, t * 1.0, r.p, r.cls, r.distance, episode.x[t, : model.config.s_dim], prediction, scores_at.get(t), limits
+        )
+    _close_view(viewer, rep)
 
 
 def _recognition(results) -> dict[str, Any]:
@@ -652,6 +706,7 @@ def control(
     ] = None,
     baseline: Annotated[str | None, typer.Option(help="Instead of the controller: 'zero' or 'random' input.")] = None,
     realtime: Annotated[bool, typer.Option(help="Run at the control period in wall-clock time.")] = False,
+    view: ViewOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Closed-loop control of a Gymnasium robot with the model (STM: learned MPC, CTM: forward propagation)."""
@@ -659,7 +714,8 @@ def control(
     from dpmpb.control import Controller
     from dpmpb.modelfile import load_model
     from dpmpb.online import OnlinePBUpdater
-    from dpmpb.runtime import EpisodeLog, GymRobot, Runner, observed_costs, resolve_env
+    from dpmpb.runtime import EpisodeLog, GymRobot, Runner, initial_refs, resolve_env, summary
+    from dpmpb.view import runner_step
 
     if pb is not None and adapt:
         raise DpmpbError("--pb and --adapt exclude each other: hold a PB, or adapt it online")
@@ -673,17 +729,7 @@ def control(
     control_cfg = model.config.control.model_copy(update={"objective": terms})
     robot = GymRobot(resolve_env(entry, condition), model.config)
     first = robot.reset(seed=seed)
-    sl = model.config.slices()
-    given = _parse_refs(ref, model.config)
-    refs = {
-        t.signal: given.get(
-            t.signal,
-            first.s[sl[t.signal]] if t.signal in sl and model.config.signal(t.signal).kind == "state" else None,
-        )
-        for t in terms
-        if t.term == "target" and t.ref is None
-    }
-    refs = {k: v for k, v in refs.items() if v is not None}
+    refs = initial_refs(model.config, terms, first.s, _parse_refs(ref, model.config))
     controller = policy = None
     if baseline is None:
         controller = Controller(model, control_cfg)
@@ -696,6 +742,13 @@ def control(
         policy = (lambda s, k: zero) if baseline == "zero" else (lambda s, k: rng.uniform(lo, hi))
     p = None if pb in (None, "current") or adapt else model.initial_pb(pb)
     rep = _reporter(as_json)
+    viewer, detector = _open_view(view, model)
+
+    def on_step(k: int, extra: dict) -> None:
+        advance()
+        if viewer is not None:
+            runner_step(viewer, runner, k, extra, detector)
+
     with rep.steps(f"controlling {entry} ({condition or 'default'})", steps) as advance:
         runner = Runner(
             robot,
@@ -708,26 +761,14 @@ def control(
             refs=(lambda k, obs: refs) if refs else None,
             log=EpisodeLog(log, model.config) if log else EpisodeLog(None, model.config),
             realtime=realtime,
-            on_step=lambda k, extra: advance(),
+            on_step=on_step,
         )
         report = runner.run(steps)
     robot.close()
-    x = np.stack(runner.log.rows)
-    costs = observed_costs(model, terms, x, refs) if len(x) > 2 else np.zeros(1)
+    _close_view(viewer, rep)
     for err in report.errors[:5]:
         rep.warn(err)
-    out = {
-        "steps": report.steps,
-        "objective_mean": float(costs.mean()),
-        "objective_final": float(costs[-1]),
-        "overruns": report.overruns,
-        "ms_per_step": report.ms_per_step,
-        "stale": report.stale,
-        "anomalies": len(report.anomalies),
-        "errors": len(report.errors),
-    }
-    if adapt and runner.background is not None:
-        out.update(pb_class=runner.background.cls, pb=_floats(runner.background.p))
+    out = summary(model, terms, runner, report, refs)
     if as_json:
         _emit(out)
     else:
@@ -805,6 +846,321 @@ def synthetic(
     if config_out is not None:
         save_config(syn.config(), config_out)
     Reporter.terminal().info(f"wrote {len(syn.MASSES) * episodes} episodes to {output}")
+
+
+# -- ROS, bags, datasets ------------------------------------------------------------------------------------
+ros_app = typer.Typer(
+    help="The run time as a ROS 1 node: control, collect, monitor a robot behind topics (and a simulated one).",
+    no_args_is_help=True,
+)
+import_app = typer.Typer(help="Import robot logs and datasets as episodes: rosbag1/rosbag2/MCAP, LeRobot.")
+export_app = typer.Typer(help="Export episodes and the model's view of them: bags, LeRobot.")
+app.add_typer(ros_app, name="ros")
+app.add_typer(import_app, name="import")
+app.add_typer(export_app, name="export")
+
+RosConfigOpt = Annotated[
+    Path | None,
+    typer.Option("--ros-config", help="YAML with the ros section (topic map), replacing the config's."),
+]
+StepsOpt = Annotated[int, typer.Option(help="Control periods to run (default: until Ctrl-C).", min=1)]
+LogOpt = Annotated[
+    Path | None,
+    typer.Option(help="Episode file the run is recorded into (default: ./dpmpb-ros-<mode>-<time>.parquet)."),
+]
+UNTIL_STOPPED = 10**9
+
+
+def _with_ros_section(config, path: Path | None, builtin: str | None = None):
+    """`config` with its ros section from `path` (the section itself or a file with `ros:`), or a built-in robot's."""
+    import yaml
+
+    from dpmpb.config import config_from_dict
+    from dpmpb.ros import builtin_ros_section
+
+    if path is None:
+        if config.ros is not None or builtin is None:
+            return config
+        section, source = builtin_ros_section(builtin), f"dpmpb/tasks/configs/{builtin}.ros.yaml"
+        if section is None:
+            return config
+    else:
+        raw = yaml.safe_load(path.read_text()) if path.is_file() else None
+        if not isinstance(raw, dict):
+            raise DpmpbError(f"{path}: not found or not a YAML mapping; expected ros: {{period: ..., state: [...]}}")
+        section, source = raw.get("ros", raw), str(path)
+    return config_from_dict(config.model_dump(mode="json") | {"ros": section}, source)
+
+
+def _builtin_task(config) -> str | None:
+    """The built-in robot a config belongs to (by its env entry), for its shipped topic map."""
+    entry = config.env.entry if config.env is not None else None
+    if entry and entry.startswith("dpmpb.tasks.") and entry.endswith(":make"):
+        return entry.removeprefix("dpmpb.tasks.").removesuffix(":make")
+    return None
+
+
+def _ros_report(rep: Reporter, out: dict, lost_at: float | None, report, as_json: bool) -> None:
+    if lost_at is not None:
+        rep.warn("the ROS master went away during the run; the node went on over its open connections")
+        out["master_lost"] = True
+    for err in report.errors[:5]:
+        rep.warn(err)
+    if as_json:
+        _emit(out)
+    else:
+        rep.info("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in out.items()))
+
+
+def _ros_model(model_path: Path, ros_config: Path | None):
+    from dpmpb.modelfile import load_model
+
+    model = load_model(model_path)
+    model.config = _with_ros_section(model.config, ros_config, _builtin_task(model.config))
+    return model
+
+
+def _ros_step_hook(rep_advance, viewer, detector):
+    from dpmpb.view import runner_step
+
+    def hook(k: int, extra: dict, runner) -> None:
+        rep_advance(stale=extra.get("stale", 0), pb_class=extra.get("pb_class", ""))
+        if viewer is not None:
+            runner_step(viewer, runner, k, extra, detector)
+
+    return hook
+
+
+@ros_app.command("control")
+def ros_control(
+    model_path: ModelArg,
+    ros_config: RosConfigOpt = None,
+    pb: Annotated[str | None, typer.Option(help="Hold this PB: a class name, 'mean' or 'current'.")] = None,
+    adapt: Annotated[bool, typer.Option("--adapt", help="Run the Online PB Updater beside the controller.")] = False,
+    steps: StepsOpt = UNTIL_STOPPED,
+    log: LogOpt = None,
+    objective: Annotated[Path | None, typer.Option(help="YAML objective replacing the config's.")] = None,
+    ref: Annotated[
+        list[str] | None,
+        typer.Option(help="Reference of a target term: SIGNAL=v1,v2,... (default: first observation)."),
+    ] = None,
+    view: ViewOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Control a ROS robot with the model: observe the state topics, publish the command every period."""
+    from dpmpb.control import Controller
+    from dpmpb.online import OnlinePBUpdater
+    from dpmpb.ros import default_log, run
+    from dpmpb.runtime import initial_refs, summary
+
+    if pb is not None and adapt:
+        raise DpmpbError("--pb and --adapt exclude each other: hold a PB, or adapt it online")
+    model = _ros_model(model_path, ros_config)
+    terms = _objective_terms(objective, model.config) if objective is not None else model.config.control.objective
+    controller = Controller(model, model.config.control.model_copy(update={"objective": terms}))
+    given = _parse_refs(ref, model.config)
+    refs: dict = {}
+
+    def warm_up(first) -> None:  # compile now, not inside the first control period
+        refs.update(initial_refs(model.config, terms, first.s, given))
+        controller.step(None, first.s, refs=refs or None)
+        controller.reset()
+
+    p = None if pb in (None, "current") or adapt else model.initial_pb(pb)
+    log = log or default_log("control")
+    rep = _reporter(as_json)
+    viewer, detector = _open_view(view, model)
+    total = None if steps == UNTIL_STOPPED else steps
+    with rep.steps("controlling over ROS (Ctrl-C ends)", total) as advance:
+        runner, report, lost = run(
+            model.config,
+            steps,
+            log,
+            model=model,
+            controller=controller,
+            updater=OnlinePBUpdater(model) if adapt else None,
+            p=p,
+            refs=refs,
+            on_step=_ros_step_hook(advance, viewer, detector),
+            warm_up=warm_up,
+        )
+    _close_view(viewer, rep)
+    rep.info(f"episode recorded in {log} ({report.steps} steps)")
+    _ros_report(rep, summary(model, terms, runner, report, refs) | {"log": str(log)}, lost, report, as_json)
+
+
+@ros_app.command("monitor")
+def ros_monitor(
+    model_path: ModelArg,
+    ros_config: RosConfigOpt = None,
+    steps: StepsOpt = UNTIL_STOPPED,
+    log: LogOpt = None,
+    init: InitOpt = None,
+    view: ViewOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Watch a ROS robot someone else commands: Online PB Updater, recognition and anomaly detector, no command."""
+    from dpmpb.online import OnlinePBUpdater, steps_to_recognize
+    from dpmpb.ros import default_log, run
+
+    model = _ros_model(model_path, ros_config)
+    log = log or default_log("monitor")
+    rep = _reporter(as_json)
+    viewer, detector = _open_view(view, model)
+    updater = OnlinePBUpdater(model, p0=None if init is None else model.initial_pb(init))
+    classes: list[str] = []
+
+    def on_step(k: int, extra: dict, runner) -> None:
+        if "pb_class" in extra:
+            classes.append(extra["pb_class"])
+        hook(k, extra, runner)
+
+    total = None if steps == UNTIL_STOPPED else steps
+    with rep.steps("monitoring over ROS (Ctrl-C ends)", total) as advance:
+        hook = _ros_step_hook(advance, viewer, detector)
+        runner, report, lost = run(model.config, steps, log, model=model, updater=updater, listen=True, on_step=on_step)
+    _close_view(viewer, rep)
+    out = {
+        "steps": report.steps,
+        "stale": report.stale,
+        "overruns": report.overruns,
+        "anomalies": len(report.anomalies),
+        "errors": len(report.errors),
+        "interrupted": report.interrupted,
+        "class": runner.background.cls,
+        "distance": runner.background.distance,
+        "pb": _floats(runner.background.p),
+        "recognised_since": steps_to_recognize(classes, runner.background.cls) if classes else None,
+        "log": str(log),
+    }
+    rep.info(f"episode recorded in {log} ({report.steps} steps)")
+    _ros_report(rep, out, lost, report, as_json)
+
+
+@ros_app.command("collect")
+def ros_collect(
+    config: Annotated[Path, typer.Option(help="Config with the signals and the ros section (topic map).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Dataset folder; writes DATA/<condition>/ep*.")],
+    condition: Annotated[str, typer.Option(help="Condition (class) of the recording.")],
+    ros_config: RosConfigOpt = None,
+    steps: StepsOpt = UNTIL_STOPPED,
+    motion: Annotated[str, typer.Option(help="Random motion: 'uniform', 'hold' or 'walk'.")] = "uniform",
+    step: Annotated[
+        float, typer.Option(help="walk: step as a fraction of each range; hold: new-draw probability.")
+    ] = 0.1,
+    teach: Annotated[
+        str | None,
+        typer.Option(help="Teaching: 'topic' (record the command someone else publishes), 'keyboard' or pkg.mod:fn."),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the random motion.")] = 0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Record an episode of a ROS robot by random motion or teaching into DATA/<condition>/ep*.parquet."""
+    from dpmpb.collect import KeyboardTeacher, load_policy, next_episode_paths, random_motion
+    from dpmpb.config import CLASS_NAME, load_config
+    from dpmpb.ros import run
+
+    if not CLASS_NAME.match(condition):
+        raise DpmpbError(f"--condition {condition!r}: a condition name must match {CLASS_NAME.pattern}")
+    cfg = load_config(config)
+    cfg = _with_ros_section(cfg, ros_config, _builtin_task(cfg))
+    path = next_episode_paths(output, condition, 1)[0]
+    rep = _reporter(as_json)
+    listen = teach == "topic"
+    total = None if steps == UNTIL_STOPPED else steps
+
+    def go(policy):
+        with rep.steps(f"recording {condition} over ROS (Ctrl-C ends)", total) as advance:
+            return run(cfg, steps, path, policy=policy, listen=listen, on_step=lambda k, e, r: advance())
+
+    if teach == "keyboard":
+        with KeyboardTeacher(cfg, step=step) as teacher:
+            rep.info(f"teaching with the keyboard: {teacher.help()}; Ctrl-C ends the episode")
+            _, report, lost = go(teacher)
+    else:
+        policy = None if listen else load_policy(teach, cfg) if teach else random_motion(cfg, motion, step, seed)
+        _, report, lost = go(policy)
+    out = {"episode": str(path), "steps": report.steps, "stale": report.stale, "overruns": report.overruns}
+    _ros_report(rep, out | {"interrupted": report.interrupted}, lost, report, as_json)
+
+
+@ros_app.command("sim")
+def ros_sim(
+    env: Annotated[str, typer.Option("--env", help="Simulated robot: hand|wheeled|balance, a Gymnasium id or pkg:fn.")],
+    condition: Annotated[str | None, typer.Option(help="Condition of the simulated robot.")] = None,
+    config: Annotated[Path | None, typer.Option(help="Config (signals, env and ros sections).")] = None,
+    ros_config: RosConfigOpt = None,
+    motion: Annotated[
+        str | None,
+        typer.Option(help="Drive itself by random motion ('uniform', 'hold', 'walk') instead of following /cmd."),
+    ] = None,
+    step: Annotated[float, typer.Option(help="walk / hold parameter of the random motion.")] = 0.3,
+    seed: Annotated[int, typer.Option(help="Seed of the environment and the random motion.")] = 0,
+    steps: Annotated[int | None, typer.Option(help="Stop after this many steps (default: run until Ctrl-C).")] = None,
+) -> None:
+    """A simulated robot as a ROS node to try `dpmpb ros` on: publishes the state topics, follows the command."""
+    from dpmpb.config import load_config
+    from dpmpb.ros import simulate
+
+    entry = _entry(env)
+    cfg = load_config(config) if config is not None else _builtin_config(entry)
+    if cfg is None:
+        raise DpmpbError(f"--env {env!r} is not a built-in robot: give its --config (signals, env and ros sections)")
+    cfg = _with_ros_section(cfg, ros_config, env if env in ("hand", "wheeled", "balance") else _builtin_task(cfg))
+    if cfg.ros is None:
+        raise DpmpbError(f"--env {env!r}: no topic map; give --ros-config FILE with a ros section (docs/ros.md)")
+    n = simulate(entry, cfg, condition, motion, step, seed, steps)
+    Reporter.terminal().info(f"simulated {n} steps")
+
+
+@import_app.command("bag")
+def import_bag_cmd(
+    bags: Annotated[list[Path], typer.Argument(help="rosbag1 files (.bag) or rosbag2 folders (sqlite3 or MCAP).")],
+    config: Annotated[Path, typer.Option(help="Config with the signals and the ros section (topic map).")],
+    condition: Annotated[str, typer.Option(help="Condition (class) of these recordings.")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Dataset folder: writes DATA/<condition>/<bag>.*")],
+    ros_config: RosConfigOpt = None,
+    fmt: Annotated[str, typer.Option("--format", help="Episode format: parquet, csv or npz.")] = "parquet",
+    as_json: JsonOpt = False,
+) -> None:
+    """Import bags as episodes: every mapped topic resampled onto ros.period (newest message held, not interpolated)."""
+    from dpmpb.bags import import_bag
+    from dpmpb.config import CLASS_NAME, load_config
+
+    if not CLASS_NAME.match(condition):
+        raise DpmpbError(f"--condition {condition!r}: a condition name must match {CLASS_NAME.pattern}")
+    cfg = _with_ros_section(load_config(config), ros_config)
+    rep = _reporter(as_json)
+    done = []
+    for bag in bags:
+        r = import_bag(bag, cfg, condition, output, f".{fmt}")
+        stale = ", ".join(f"{t} {n}" for t, n in r.stale.items() if n) or "none"
+        rep.info(f"{bag} -> {r.path}: {r.steps} steps; steps without a fresh message: {stale}")
+        done.append({"bag": str(bag), "episode": str(r.path), "steps": r.steps, "stale": r.stale, "skipped": r.skipped})
+    if as_json:
+        _emit({"episodes": done})
+
+
+@export_app.command("bag")
+def export_bag_cmd(
+    model_path: ModelArg,
+    episode: Annotated[Path, typer.Argument(help="Episode file (recorded by dpmpb ros or imported from a bag).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Bag to write: FILE.bag or a rosbag2 folder.")],
+    storage: Annotated[str, typer.Option(help="bag (rosbag1), sqlite3 or mcap (rosbag2).")] = "bag",
+    ros_config: RosConfigOpt = None,
+    pb: Annotated[str | None, typer.Option(help="PB to use: a class name, 'mean' or 'current' (default).")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Write an episode's commands, the model's one-step predictions, PB and anomaly scores as a bag."""
+    from dpmpb.bags import export_bag
+
+    model = _ros_model(model_path, ros_config)
+    p = None if pb in (None, "current") else model.initial_pb(pb)
+    counts = export_bag(model, episode, output, storage, p)
+    rep = _reporter(as_json)
+    rep.info(f"wrote {sum(counts.values())} messages on {len(counts)} topics to {output}")
+    if as_json:
+        _emit({"bag": str(output), "topics": counts})
 
 
 def _compile_cache() -> None:

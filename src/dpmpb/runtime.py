@@ -397,6 +397,8 @@ class Runner:
         self.safe_u = np.clip(np.zeros_like(lo), lo, hi)
         self.detector = None
         self._tracker = None
+        self.prediction: np.ndarray | None = None
+        """The newest one-step prediction of the observed step's outputs (data units, `model.outputs` order)."""
         if model is not None:
             from dpmpb.anomaly import AnomalyDetector, state_outputs
 
@@ -443,9 +445,12 @@ class Runner:
                     s_t = np.asarray(obs.s, np.float64)
                     p = self.p
                     u, state, pred = self._decide(k, obs, s_t, p, state, x_prev, u_last, report)
+                    self.prediction = pred
                     if self.detector is not None and pred is not None:
-                        d = self._score(pred, s_t, p)
+                        scores = self._score(pred, s_t, p)
+                        d = scores.pop("_all")
                         extra["d"] = d
+                        extra.update({f"d_{name}": v for name, v in scores.items()})
                         if d > self.detector.calibration_for(p)[1]["_all"].threshold:
                             report.anomalies.append(k)
                     if self.background is not None and x_prev is not None:
@@ -483,11 +488,11 @@ class Runner:
             self.log.flush()
         return report
 
-    def _score(self, pred: np.ndarray, s_t: np.ndarray, p: np.ndarray) -> float:
-        """Anomaly score of the observed `s_t` against its one-step prediction `pred` (the outputs)."""
+    def _score(self, pred: np.ndarray, s_t: np.ndarray, p: np.ndarray) -> dict[str, float]:
+        """Anomaly scores (`_all` and per signal) of the observed `s_t` against its one-step prediction `pred`."""
         idx = self.model.output_index()[self._state_cols]
         e = (pred[self._state_cols] - s_t[idx]) / self.model.normalizer.std[idx]
-        return float(self.detector.score(e[None], p)["_all"][0])
+        return {name: float(v[0]) for name, v in self.detector.score(e[None], p).items()}
 
     def _decide(self, k, obs, s_t, p, state, x_prev, u_last, report):
         """(u[t], the LSTM state after `x_prev`, the prediction of x[t]'s outputs from `x_prev`).
@@ -574,3 +579,53 @@ def observed_costs(model, terms, x: np.ndarray, refs: dict | None = None) -> np.
         return objective(rollout, given)
 
     return np.asarray(jax.vmap(one)(jnp.arange(2, len(x))))
+
+
+def initial_refs(config: Config, terms, first_s: np.ndarray, given: dict[str, np.ndarray] | None = None) -> dict:
+    """References of the `target` terms that carry none: as `given`, else a state signal's first observed value.
+
+    Grasp keeping, for one, holds the state the robot was in when control started.
+    """
+    given = given or {}
+    sl = config.slices()
+    refs = {}
+    for t in terms:
+        if t.term != "target" or t.ref is not None:
+            continue
+        if t.signal in given:
+            refs[t.signal] = given[t.signal]
+        elif t.signal in sl and config.signal(t.signal).kind == "state":
+            refs[t.signal] = np.asarray(first_s)[sl[t.signal]]
+    return refs
+
+
+def summary(model, terms, runner: Runner, report: RunReport, refs: dict | None = None) -> dict[str, Any]:
+    """What a controlled run did: steps, the objective on the observed steps, overruns, stale steps, anomalies."""
+    x = np.stack(runner.log.rows) if runner.log.rows else np.zeros((0, model.config.s_dim + model.config.u_dim))
+    costs = observed_costs(model, terms, x, refs) if len(x) > 2 else np.zeros(1)
+    out = {
+        "steps": report.steps,
+        "objective_mean": float(costs.mean()),
+        "objective_final": float(costs[-1]),
+        "overruns": report.overruns,
+        "ms_per_step": report.ms_per_step,
+        "stale": report.stale,
+        "anomalies": len(report.anomalies),
+        "errors": len(report.errors),
+        "interrupted": report.interrupted,
+    }
+    if runner.background is not None:
+        out.update(pb_class=runner.background.cls, pb=np.round(np.asarray(runner.background.p, float), 6).tolist())
+    return out
+
+
+def step_outputs(model, runner, extra: dict) -> tuple[dict[str, float], dict[str, np.ndarray]]:
+    """(anomaly scores `_all` + per signal, one-step prediction per state output signal) of the step just run."""
+    scores = {"_all": extra["d"]} if "d" in extra else {}
+    scores.update({k[2:]: v for k, v in extra.items() if k.startswith("d_")})
+    prediction = {}
+    if runner.prediction is not None:
+        for name, sl in model.output_slices().items():
+            if model.config.signal(name).kind == "state":
+                prediction[name] = np.asarray(runner.prediction)[sl]
+    return scores, prediction
