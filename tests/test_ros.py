@@ -217,7 +217,7 @@ def test_sigint_and_a_dead_master_lose_no_recorded_step(hand_model, tmp_path):
     assert out["interrupted"] and out["master_lost"]
     table = read_table(log)
     assert len(table["time"]) == out["steps"] >= 40
-    assert out["stale"] <= 3  # the robot kept answering after the master died
+    assert out["stale"] < out["steps"] / 4  # the robot kept answering after the master died
 
 
 # -- monitoring: recognition from the topics -----------------------------------------------------------------

@@ -349,8 +349,12 @@ def run(
             on_step=step,
         )
         robot.wait_ready(ready_timeout)
+        first = robot.latest()
+        runner.warm_up(first.s)
         if warm_up is not None:
-            warm_up(robot.latest())
+            warm_up(first)
+        if listen:  # compiling took a while: meet the robot's period in its middle again
+            robot.wait_ready(ready_timeout)
         report = runner.run(steps)
     finally:
         watch.close()

@@ -407,6 +407,26 @@ class Runner:
             self._state_cols = np.concatenate([np.arange(sl.start, sl.stop) for sl in state_outputs(model).values()])
             self._tracker = _Tracker(model)
 
+    def warm_up(self, s: np.ndarray) -> None:
+        """Compile what the loop calls (the LSTM tracker, the anomaly score, the online update) before it starts.
+
+        A live robot does not wait: compiling inside the loop would overrun the first periods. The updater starts
+        again from its initial p afterwards.
+        """
+        if self._tracker is None:
+            return
+        x = np.concatenate([np.asarray(s, np.float64), self.safe_u])
+        p = self.p if self.p is not None else np.asarray(self.model.p, np.float32)
+        pred, _ = self._tracker.advance(self._tracker.zero, x, p)
+        if self.detector is not None:
+            self._score(pred, np.asarray(s, np.float64), p)
+        if self.background is not None:
+            updater = self.background.updater
+            p0 = np.asarray(updater.p)
+            for i in range(updater.config.n_thre):
+                updater.push(x, update=i == updater.config.n_thre - 1)
+            updater.reset(p0)
+
     @property
     def p(self) -> np.ndarray | None:
         """The PB in use now: fixed, the online updater's newest, or the model's current."""
