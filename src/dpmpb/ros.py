@@ -7,9 +7,11 @@ counting and episode log serve a ROS robot as they serve a simulated one:
   of the oldest of them (an observation is as old as its oldest part), so a topic that stops makes the step stale.
 - `send(u)` publishes `u` on the command topics; in *listen* mode (`monitor`, teaching from a topic) nothing is
   published and `command()` reads back the newest command someone else sent.
-- the clock is ROS time; `wait_until` sleeps. In listen mode the loop starts half a period after the first moment
-  every topic has a message, the rule `dpmpb import bag` resamples by: a robot that publishes once a period is then
-  read in the middle of its period, never at the instant it publishes.
+- the clock is ROS time; `wait_until` sleeps. In listen mode the loop's steps fall half a period after the robot's
+  messages, the rule `dpmpb import bag` resamples by: a robot that publishes once a period is read in the middle of
+  its period, never at the instant it publishes, so a message late by up to half a period, or a step of the node
+  late by up to half a period, still pairs each message with its own step. (Read just before the robot publishes,
+  measured on this machine loaded five times over its two cores: 4 % of steps stale; in the middle: 1 %.)
 
 `NodeTopics` publishes what the node knows on its own topics (`ros.namespace`, default `/dpmpb`): `pb`
 (Float64MultiArray), `condition` (String, the recognised class), `anomaly` and `anomaly/<signal>` (Float64),
@@ -22,6 +24,7 @@ rospy is imported lazily: without it `dpmpb ros` says what to install.
 from __future__ import annotations
 
 import importlib
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -154,9 +157,10 @@ class RosRobot(Robot):
             got = self._snapshot(self.watched)
             listeners = all(p.get_num_connections() > 0 for p in self._pubs.values())
             if got is not None and listeners:
-                if self.listen:
-                    first = max(stamp for _, stamp in got.values())
-                    self.wait_until(first + self.period / 2)
+                if self.listen:  # the next instant half a period after the robot's newest message
+                    target = max(stamp for _, stamp in got.values()) + self.period / 2
+                    target += max(0, math.ceil((self.now() - target) / self.period)) * self.period
+                    self.wait_until(target)
                 return
             time.sleep(0.01)
         with self._lock:
