@@ -345,7 +345,7 @@ def run(
             policy=policy,
             updater=updater,
             p=p,
-            refs=(lambda k, obs: refs) if refs else None,
+            refs=None if refs is None else (lambda k, obs: refs or None),  # `warm_up` may fill refs later
             log=EpisodeLog(log_path, config, flush_every=config.ros.flush_every),
             realtime=False,
             background=True,

@@ -236,6 +236,10 @@ class EpisodeLog:
         self.flush_every = flush_every
         self.rows: list[np.ndarray] = []
         self.extra: dict[str, list] = {}
+        if self.path is not None and self.path.suffix.lower() != ".npz":
+            # Import the writer now: importing it at the first rewrite held a live loop up for 0.4-0.7 s.
+            import pyarrow.csv
+            import pyarrow.parquet  # noqa: F401
 
     def append(self, x: np.ndarray, **extra: Any) -> None:
         """One step: `x` `(S + U,)` and named extra values."""
