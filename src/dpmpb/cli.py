@@ -13,6 +13,9 @@
     dpmpb control MODEL --env ROBOT      closed-loop control with the model (or a --baseline)
     dpmpb experiment TASK [--quick]      one of the paper's experiments on a simulated robot
     dpmpb demo                           the whole method on the simulated hand (the main job)
+    dpmpb ros control|monitor|collect    the run time as a ROS 1 node (and `dpmpb ros sim`, a simulated robot)
+    dpmpb import bag|lerobot             robot logs and datasets as episodes
+    dpmpb export bag|lerobot             episodes (and the model's view of them) as bags and datasets
 
 Every command that takes `--json` prints one JSON object as its last line of stdout (human output then goes to
 stderr). Bad input ends with `error: ...` naming the file, field or argument, and exit status 2.
@@ -1161,6 +1164,56 @@ def export_bag_cmd(
     rep.info(f"wrote {sum(counts.values())} messages on {len(counts)} topics to {output}")
     if as_json:
         _emit({"bag": str(output), "topics": counts})
+
+
+@import_app.command("lerobot")
+def import_lerobot_cmd(
+    root: Annotated[Path, typer.Argument(help="LeRobot v3 dataset folder (holding meta/info.json and data/).")],
+    config: Annotated[Path, typer.Option(help="Config with the signals (and a lerobot section mapping features).")],
+    condition_from: Annotated[
+        str, typer.Option("--condition-from", help="'task', or a column constant over each episode.")
+    ],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Dataset folder: writes DATA/<condition>/<name>.*")],
+    fmt: Annotated[str, typer.Option("--format", help="Episode format: parquet, csv or npz.")] = "parquet",
+    as_json: JsonOpt = False,
+) -> None:
+    """Import a LeRobot v3 dataset: each episode, its signals read from the mapped features, under its condition."""
+    from dpmpb.config import load_config
+    from dpmpb.lerobot import import_lerobot
+
+    done = import_lerobot(root, load_config(config), condition_from, output, f".{fmt}")
+    rep = _reporter(as_json)
+    counts: dict[str, int] = {}
+    for d in done:
+        counts[d.condition] = counts.get(d.condition, 0) + 1
+    listed = ", ".join(f"{c} {n}" for c, n in counts.items())
+    rep.info(f"{root} -> {output}: {len(done)} episodes, {sum(d.steps for d in done)} steps; per condition: {listed}")
+    if as_json:
+        rows = [
+            {"index": d.episode_index, "episode": str(d.path), "condition": d.condition, "steps": d.steps} for d in done
+        ]
+        _emit({"episodes": rows, "conditions": counts})
+
+
+@export_app.command("lerobot")
+def export_lerobot_cmd(
+    data: Annotated[Path, typer.Argument(help="Dataset folder DATA/<class>/<episode>.")],
+    config: Annotated[Path, typer.Option(help="Config with the signals (and a lerobot section mapping features).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="LeRobot dataset folder to create.")],
+    fps: Annotated[
+        float | None, typer.Option(help="Frames per second (default: 1 / ros.period or env.period).", min=0)
+    ] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Export a dataset folder as a LeRobot v3 dataset: the classes as tasks, the signals as float64 features."""
+    from dpmpb.config import load_config
+    from dpmpb.lerobot import export_lerobot
+
+    out = export_lerobot(data, load_config(config), output, fps)
+    rep = _reporter(as_json)
+    rep.info(f"{data} -> {output}: {out['episodes']} episodes, {out['frames']} frames, tasks {', '.join(out['tasks'])}")
+    if as_json:
+        _emit(out)
 
 
 def _compile_cache() -> None:

@@ -316,6 +316,31 @@ class RosConfig(_Section):
     """The episode file is rewritten (atomically) every this many steps, and at the end."""
 
 
+class LeRobotFeature(_Section):
+    """One signal read from (and exported to) a feature of a LeRobot dataset, e.g. `observation.state`."""
+
+    signal: str
+    """The signal: a state signal under `lerobot.state`, a control signal under `lerobot.action`."""
+    feature: str
+    """The dataset feature (a column of its data files), e.g. `observation.state`, `action`, `observation.velocity`."""
+    index: list[NonNegativeInt] | None = None
+    """Which of the feature's values, in signal-dimension order (absent: the `dim` values after those of the entries
+    before it on the same feature, so signals listed in order fill a feature in order)."""
+
+
+class LeRobotConfig(_Section):
+    """How a LeRobot dataset's vector features map onto the signals (`dpmpb import lerobot`, `dpmpb export lerobot`).
+
+    Absent (or a side left out): the state signals fill `observation.state` and the control signals fill `action`,
+    in config order.
+    """
+
+    state: list[LeRobotFeature] | None = None
+    """Features giving the state signals (every state signal exactly once)."""
+    action: list[LeRobotFeature] | None = None
+    """Features giving the control signals (every control signal exactly once)."""
+
+
 class Config(_Section):
     """A whole dpmpb configuration."""
 
@@ -335,6 +360,9 @@ class Config(_Section):
     """Gymnasium environment mapping (for `control`, `collect`)."""
     ros: RosConfig | None = None
     """ROS topic map (for `dpmpb ros ...` and `dpmpb import bag`)."""
+    lerobot: LeRobotConfig | None = None
+    """LeRobot feature map (for `dpmpb import lerobot`, `dpmpb export lerobot`; default: signals in config order over
+    `observation.state` and `action`)."""
 
     @model_validator(mode="after")
     def _consistent(self) -> Config:
@@ -368,6 +396,8 @@ class Config(_Section):
                         raise ValueError(f"env.{side}.{name}: {len(idx)} indices but signal has dim {sig.dim}")
         if self.ros is not None:
             _check_ros(self.ros, self.signals)
+        if self.lerobot is not None:
+            _check_lerobot(self.lerobot, self.signals)
         return self
 
     # -- views used everywhere -------------------------------------------------------------------------
@@ -557,6 +587,65 @@ def _check_command_topics(ros: RosConfig) -> None:
                 if i in taken:
                     raise ValueError(f"ros.command: {signal} and {taken[i]} both write {topic} {f}[{i}]")
                 taken[i] = signal
+
+
+def lerobot_map(config: Config) -> dict[str, list[tuple[str, list[int]]]]:
+    """Feature -> [(signal, its indices into the feature)] for the config's `lerobot` section (or its default).
+
+    Entries without `index` take the next `dim` values after the entries before them on the same feature.
+    """
+    return _lerobot_parts(config.lerobot or LeRobotConfig(), config.signals)
+
+
+def _lerobot_parts(section: LeRobotConfig, signals: list[Signal]) -> dict[str, list[tuple[str, list[int]]]]:
+    out: dict[str, list[tuple[str, list[int]]]] = {}
+    for side, default_feature, kind in (("state", "observation.state", "state"), ("action", "action", "control")):
+        entries = getattr(section, side)
+        if entries is None:
+            entries = [LeRobotFeature(signal=s.name, feature=default_feature) for s in signals if s.kind == kind]
+        dims = {s.name: s.dim for s in signals}
+        for e in entries:
+            taken = out.setdefault(e.feature, [])
+            start = max((max(idx) + 1 for _, idx in taken if idx), default=0)
+            index = list(e.index) if e.index is not None else list(range(start, start + dims[e.signal]))
+            taken.append((e.signal, index))
+    return out
+
+
+def _check_lerobot(section: LeRobotConfig, signals: list[Signal]) -> None:
+    """Refuse every feature-map entry that could not work, naming it (`lerobot.state[1] (vel)`)."""
+    by_name = {s.name: s for s in signals}
+    seen: dict[str, str] = {}
+    for side, kind in (("state", "state"), ("action", "control")):
+        entries = getattr(section, side)
+        if entries is None:
+            seen.update({s.name: f"lerobot.{side} (default)" for s in signals if s.kind == kind})
+            continue
+        for i, e in enumerate(entries):
+            where = f"lerobot.{side}[{i}] ({e.signal})"
+            if e.signal not in by_name:
+                raise ValueError(f"{where}: unknown signal {e.signal!r}; signals are {', '.join(by_name)}")
+            sig = by_name[e.signal]
+            if sig.kind != kind:
+                raise ValueError(f"{where}: {e.signal!r} is a {sig.kind} signal; lerobot.{side} maps {kind} signals")
+            if e.signal in seen:
+                raise ValueError(f"{where}: signal {e.signal!r} is mapped twice (also in {seen[e.signal]})")
+            seen[e.signal] = where
+            if e.index is not None:
+                if len(set(e.index)) != len(e.index):
+                    raise ValueError(f"{where}: index {e.index} repeats a value")
+                if len(e.index) != sig.dim:
+                    raise ValueError(f"{where}: {len(e.index)} indices but signal {sig.name!r} has dim {sig.dim}")
+        missing = [s.name for s in signals if s.kind == kind and s.name not in seen]
+        if missing:
+            raise ValueError(f"lerobot.{side}: no feature for {kind} signal(s) {', '.join(missing)}")
+    for feature, parts in _lerobot_parts(section, signals).items():
+        owner: dict[int, str] = {}
+        for signal, index in parts:
+            for i in index:
+                if i in owner:
+                    raise ValueError(f"lerobot: {signal} and {owner[i]} both take {feature}[{i}]")
+                owner[i] = signal
 
 
 # -- loading ---------------------------------------------------------------------------------------------
