@@ -100,6 +100,48 @@ def spawn(args: list[str], env: dict, log: Path) -> subprocess.Popen:
     return subprocess.Popen(args, env=env, stdout=open(log, "w"), stderr=subprocess.STDOUT)
 
 
+RECORD = textwrap.dedent(
+    """
+    import json, sys, time, rospy
+    from sensor_msgs.msg import JointState
+    rospy.init_node("recorder", anonymous=True, disable_signals=True)
+    stamps = []
+    sub = rospy.Subscriber(sys.argv[1], JointState, lambda m: stamps.append(m.header.stamp.to_sec()), queue_size=10**5)
+    try:
+        while True:
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        print(json.dumps(stamps), flush=True)
+    """
+)
+
+
+class Recorder:
+    """What the robot really published: the header stamps (its own clock) of every message on a JointState topic.
+
+    A process of its own with a deep queue, so its own delays lose nothing; read after the run with `stamps()`.
+    """
+
+    def __init__(self, topic: str, env: dict, tmp: Path):
+        self.out = tmp / f"record{topic.replace('/', '_')}.json"
+        self.proc = subprocess.Popen([sys.executable, "-c", RECORD, topic], env=env, stdout=open(self.out, "w"))
+
+    def stamps(self) -> np.ndarray:
+        stop(self.proc, signal.SIGINT)
+        return np.sort(json.loads(self.out.read_text().strip().splitlines()[-1]))
+
+
+def robot_gaps(stamps: np.ndarray, times: np.ndarray) -> int:
+    """Steps (after the first) in whose period `(time[k-1], time[k]]` the robot published no state at all.
+
+    A step is stale when no new observation came since the step before; this is the robot's side of it: its
+    process stalled, or froze. Whatever the node counts beyond it is the node's own doing (its loop late, a
+    message lost), and a loaded machine adds only a little of that.
+    """
+    counts = np.searchsorted(stamps, times[1:], side="right") - np.searchsorted(stamps, times[:-1], side="right")
+    return int((counts == 0).sum())
+
+
 def last_json(path: Path) -> dict:
     lines = [line for line in path.read_text().splitlines() if line.startswith("{")]
     assert lines, path.read_text()[-3000:]
@@ -172,6 +214,7 @@ def control_args(model: Path, log: Path, steps: int) -> list[str]:
 
 
 def test_control_at_10_hz_counts_overruns_and_stale_steps(master, hand_model, tmp_path):
+    recorder = Recorder("/hand/joint_states", master, tmp_path)
     sim = spawn([*DPMPB, "ros", "sim", "--env", "hand", "--condition", "hammer"], master, tmp_path / "sim.log")
     node = spawn(control_args(hand_model, tmp_path / "ep.parquet", 100), master, tmp_path / "node.log")
     try:
@@ -186,17 +229,23 @@ def test_control_at_10_hz_counts_overruns_and_stale_steps(master, hand_model, tm
         stop(node)
         stop(sim, signal.SIGINT)
     out = last_json(tmp_path / "node.log")
-    assert out["steps"] == 100 and not out["interrupted"]
-    assert 6 <= out["stale"] <= 30, out  # about ten periods frozen, counted
+    assert out["steps"] == 100 and not out["interrupted"] and out["errors"] == 0, out  # the controller ran
     assert isinstance(out["overruns"], int) and out["overruns"] <= 10
     assert out["ms_per_step"] < 100
     table = read_table(tmp_path / "ep.parquet")
     assert len(table["time"]) == 100 and int(table["stale"].sum()) == out["stale"]
     assert np.all(np.diff(table["time"]) > 0.09) and np.median(np.diff(table["time"])) == pytest.approx(0.1, abs=1e-3)
+    # Stale steps counted as the robot caused them: the second it was frozen (about ten periods) and whatever its
+    # process stalled on a loaded machine, give or take a few of the node's own; a node that lost every other
+    # message, or counted a held one as new, would be off by tens.
+    gaps = robot_gaps(recorder.stamps(), table["time"])
+    assert 8 <= gaps <= 30, gaps  # the freeze shows in what the robot published; otherwise it answered
+    assert gaps - 2 <= out["stale"] <= gaps + 4, (out["stale"], gaps)
 
 
 def test_sigint_and_a_dead_master_lose_no_recorded_step(hand_model, tmp_path):
     proc, env = start_master(tmp_path)
+    recorder = Recorder("/hand/joint_states", env, tmp_path)
     sim = spawn([*DPMPB, "ros", "sim", "--env", "hand", "--condition", "none"], env, tmp_path / "sim.log")
     log = tmp_path / "ep.parquet"
     node = spawn(control_args(hand_model, log, 10**6), env, tmp_path / "node.log")
@@ -217,7 +266,8 @@ def test_sigint_and_a_dead_master_lose_no_recorded_step(hand_model, tmp_path):
     assert out["interrupted"] and out["master_lost"]
     table = read_table(log)
     assert len(table["time"]) == out["steps"] >= 40
-    assert out["stale"] < out["steps"] / 4  # the robot kept answering after the master died
+    gaps = robot_gaps(recorder.stamps(), table["time"])
+    assert gaps < out["steps"] / 4 and out["stale"] <= gaps + 4, (out["stale"], gaps)  # it went on answering
 
 
 # -- monitoring: recognition from the topics -----------------------------------------------------------------
@@ -261,6 +311,7 @@ def test_monitor_recognises_the_condition_from_the_topics(master, syn_model, tmp
     sim_args = ["ros", "sim", "--env", "dpmpb.synthetic:make", "--condition", "m2", "--config", str(cfg)]
     sim = spawn([*DPMPB, *sim_args, "--ros-config", str(ros_yaml), "--motion", "uniform"], master, tmp_path / "s")
     log = tmp_path / "monitor.parquet"
+    recorder = Recorder("/pm/joint_states", master, tmp_path)
     mon_args = ["ros", "monitor", str(model_path), "--ros-config", str(ros_yaml), "--steps", "120"]
     node = spawn([*DPMPB, *mon_args, "--log", str(log), "--json"], master, tmp_path / "node.log")
     try:
@@ -270,7 +321,9 @@ def test_monitor_recognises_the_condition_from_the_topics(master, syn_model, tmp
         stop(node)
         stop(sim, signal.SIGINT)
     out = last_json(tmp_path / "node.log")
-    assert out["steps"] == 120 and out["stale"] < 40  # a loaded machine delays some periods (counted)
+    table = read_table(log)
+    gaps = robot_gaps(recorder.stamps(), table["time"])  # periods the robot's own process published nothing in
+    assert out["steps"] == 120 and gaps - 2 <= out["stale"] <= gaps + 4, (out["stale"], gaps)
     published = json.loads(probe.stdout.strip().splitlines()[-1])
     assert set(published) == {"condition", "pb", "anomaly", "anomaly_q", "prediction_q"}
     assert len(published["pb"]) == syn_model.pb.shape[1] and len(published["prediction_q"]) == 2
@@ -278,9 +331,11 @@ def test_monitor_recognises_the_condition_from_the_topics(master, syn_model, tmp
     # The same rows offline: the live updater (a thread beside the loop) recognises m2 within the steps offline
     # recognition needs, give or take the thread's lag of a step or two. Live row k has seen rows 0 .. k-1.
     episode = load_episode(log, syn_model.config)
-    table = read_table(log)
     offline = [r.cls for r in OnlinePBUpdater(syn_model).stream(episode.x)]
-    live = [str(c) for c in table["pb_class"][1:]]
+    live = [str(c) for c in table["pb_class"]]
+    for k in range(1, len(live)):  # a stale row has no recognition of its own: the class of the row before holds
+        live[k] = live[k] or live[k - 1]
+    live = live[1:]
     assert offline[-1] == "m2" and live[-1] == "m2" and out["class"] == "m2"
     since_off, since_live = steps_to_recognize(offline[:-1], "m2"), steps_to_recognize(live, "m2")
     assert since_off is not None and since_live is not None and since_live <= since_off + 2, (since_live, since_off)
