@@ -254,6 +254,10 @@ def rewrite_data(root: Path, file: int, change) -> None:
     pq.write_table(change(pq.read_table(path)), path)
 
 
+def mapped(config, section: dict):
+    return config_from_dict(config.model_dump(mode="json") | {"lerobot": section})
+
+
 def test_bad_datasets_are_refused_by_name(fixture_root, tmp_path):
     root, _ = fixture_root
     cfg = synthetic.config()
@@ -267,35 +271,12 @@ def test_bad_datasets_are_refused_by_name(fixture_root, tmp_path):
     refused(r"--condition-from 'gripper': no such column .* use task or one of them", "gripper")
     refused(r"episode 0: column 'frame_index' takes 30 values in one episode", "frame_index")
 
-    wide = config_from_dict(
-        cfg.model_dump(mode="json")
-        | {
-            "lerobot": {
-                "state": [
-                    {"signal": "q", "feature": "observation.state", "index": [3, 4]},
-                    {"signal": "dq", "feature": "observation.velocity"},
-                ]
-            }
-        }
-    )
+    q = {"signal": "q", "feature": "observation.state", "index": [3, 4]}
+    wide = mapped(cfg, {"state": [q, {"signal": "dq", "feature": "observation.velocity"}]})
     refused(r"no feature 'observation.velocity' for signal\(s\) dq .* fix lerobot: in the config", config=wide)
-    wide = config_from_dict(
-        cfg.model_dump(mode="json")
-        | {
-            "lerobot": {
-                "state": [
-                    {"signal": "q", "feature": "observation.state", "index": [3, 4]},
-                    {"signal": "dq", "feature": "observation.state", "index": [0, 1]},
-                ]
-            }
-        }
-    )
+    wide = mapped(cfg, {"state": [q, {"signal": "dq", "feature": "observation.state", "index": [0, 1]}]})
     refused(r"signal 'q' takes observation.state\[4\], but the feature has 4 values", config=wide)
-
-    pixels = config_from_dict(
-        cfg.model_dump(mode="json")
-        | {"lerobot": {"action": [{"signal": "tau", "feature": "observation.images.front"}]}}
-    )
+    pixels = mapped(cfg, {"action": [{"signal": "tau", "feature": "observation.images.front"}]})
     refused(
         r"feature 'observation.images.front' \(image, shape \[6, 8, 3\]\) is not a vector of numbers", config=pixels
     )

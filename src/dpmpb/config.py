@@ -581,12 +581,20 @@ def _check_command_topics(ros: RosConfig) -> None:
         if any(idx is None for _, idx in entries):
             names = ", ".join(s for s, _ in entries)
             raise ValueError(f"ros.command: {names} all write {topic} {f}; give each an index into it")
-        taken: dict[int, str] = {}
-        for signal, idx in entries:
-            for i in idx:
-                if i in taken:
-                    raise ValueError(f"ros.command: {signal} and {taken[i]} both write {topic} {f}[{i}]")
-                taken[i] = signal
+        clash = _overlap(entries)
+        if clash:
+            raise ValueError(f"ros.command: {clash[0]} and {clash[1]} both write {topic} {f}[{clash[2]}]")
+
+
+def _overlap(entries: list[tuple[str, list[int]]]) -> tuple[str, str, int] | None:
+    """(signal, the signal before it, index) of the first index two entries share, or None."""
+    taken: dict[int, str] = {}
+    for signal, index in entries:
+        for i in index:
+            if i in taken:
+                return signal, taken[i], i
+            taken[i] = signal
+    return None
 
 
 def lerobot_map(config: Config) -> dict[str, list[tuple[str, list[int]]]]:
@@ -640,12 +648,9 @@ def _check_lerobot(section: LeRobotConfig, signals: list[Signal]) -> None:
         if missing:
             raise ValueError(f"lerobot.{side}: no feature for {kind} signal(s) {', '.join(missing)}")
     for feature, parts in _lerobot_parts(section, signals).items():
-        owner: dict[int, str] = {}
-        for signal, index in parts:
-            for i in index:
-                if i in owner:
-                    raise ValueError(f"lerobot: {signal} and {owner[i]} both take {feature}[{i}]")
-                owner[i] = signal
+        clash = _overlap(parts)
+        if clash:
+            raise ValueError(f"lerobot: {clash[0]} and {clash[1]} both take {feature}[{clash[2]}]")
 
 
 # -- loading ---------------------------------------------------------------------------------------------
