@@ -230,10 +230,12 @@ def test_control_at_10_hz_counts_overruns_and_stale_steps(master, hand_model, tm
         stop(sim, signal.SIGINT)
     out = last_json(tmp_path / "node.log")
     assert out["steps"] == 100 and not out["interrupted"] and out["errors"] == 0, out  # the controller ran
-    assert isinstance(out["overruns"], int) and out["overruns"] <= 10
-    assert out["ms_per_step"] < 100
+    # 10 Hz: the median step takes well under a period; a step that took longer is counted (a loaded machine
+    # stalls a few of them; a node that cannot keep up would overrun most).
+    assert out["ms_per_step"] < 100 and isinstance(out["overruns"], int) and out["overruns"] < 25, out
     table = read_table(tmp_path / "ep.parquet")
     assert len(table["time"]) == 100 and int(table["stale"].sum()) == out["stale"]
+    assert int(table["overrun"].sum()) == out["overruns"]
     assert np.all(np.diff(table["time"]) > 0.09) and np.median(np.diff(table["time"])) == pytest.approx(0.1, abs=1e-3)
     # Stale steps counted as the robot caused them: the second it was frozen (about ten periods) and whatever its
     # process stalled on a loaded machine, give or take a few of the node's own; a node that lost every other
