@@ -294,6 +294,7 @@ def test_bad_datasets_are_refused_by_name(fixture_root, tmp_path):
 
     rewrite_data(root, 1, lambda t: t.slice(0, 40))  # cut short: episode 3 lost frames
     refused(r"episode 3: data/chunk-000/file-001.parquet holds 12 of its frames, meta/episodes says length 31")
+    assert not (tmp_path / "out").exists()  # episodes 0 to 2 were fine, but nothing is written
     rewrite_data(root, 1, nan_in_action)
     refused(r"episode 2, feature 'action': frame 5 value 0 is nan")
     (root / "data" / "chunk-000" / "file-001.parquet").write_bytes(b"PAR1 not really")

@@ -272,7 +272,7 @@ def import_lerobot(
     `condition_from`: `task` (the episode's task) or a column of the episodes table or of the data files (constant
     over the episode). Refuses, by name, a dataset that is not v3, a mapped feature it lacks or of another size, a
     missing or short data file, missing or non-finite values, an episode without one condition, and two different
-    conditions that give one class name.
+    conditions that give one class name; a refused dataset writes nothing.
     """
     from dpmpb.data import EPISODE_SUFFIXES, min_length, write_episode
 
@@ -333,11 +333,11 @@ def import_lerobot(
         clash = sorted(set(extra) & {c for s in columns_of.values() for c in s.column_names})
         if clash:
             raise DataError(f"{where}: feature(s) {', '.join(clash)} have the name of a signal's column")
-        name = _episode_name(episode)
-        path = Path(out) / condition / f"{name}{suffix}"
-        write_episode(path, x, config, extra)
-        done.append(Imported(int(episode["episode_index"]), path, condition, len(x)))
-    return done
+        path = Path(out) / condition / f"{_episode_name(episode)}{suffix}"
+        done.append((Imported(int(episode["episode_index"]), path, condition, len(x)), x, extra))
+    for imported, x, extra in done:  # only once every episode has been read: a refused dataset writes nothing
+        write_episode(imported.path, x, config, extra)
+    return [imported for imported, _, _ in done]
 
 
 def _raw_condition(dataset: LeRobotDataset, episode: dict, condition_from: str) -> Any:
