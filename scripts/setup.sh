@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Make .venv (Python 3.11 to 3.13) with dpmpb and its test tools installed; sourced by demo.sh and test.sh.
+# Make .venv (Python 3.11 to 3.13) with dpmpb, its test tools and the extras they test installed; sourced by demo.sh and test.sh.
 # Installs only when .venv is new or pyproject.toml or its Python changed (a stamp in .venv records what was
 # installed), so that once set up, the scripts run offline and never call pip.
 set -euo pipefail
@@ -28,7 +28,8 @@ print(hashlib.sha256(open("pyproject.toml", "rb").read() + sys.version.encode())
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   echo "installing dpmpb and its test tools into .venv ($(.venv/bin/python --version))"
   .venv/bin/python -m pip install --quiet --upgrade pip
-  .venv/bin/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+  # The optional extras the tests exercise too: rosbags (bag import/export) and rerun-sdk (the live view).
+  .venv/bin/python -m pip install --quiet --disable-pip-version-check -e '.[test,ros,view]'
   echo "$want" >"$stamp"
 fi
 export PATH="$PWD/.venv/bin:$PATH"

@@ -21,8 +21,6 @@ fi
 if ! command -v g++ >/dev/null; then
   apt_install "the controller's native kernels" g++
 fi
-# The optional extras the tests exercise: rosbags (bag import/export) and rerun-sdk (the live view).
-python -m pip install --quiet --disable-pip-version-check -e '.[test,ros,view]'
 # ROS 1 (rospy, a master, Debian's rosbag) for the live-node tests. Debian builds these packages for its own Python
 # 3.11; the venv (Python 3.11 too) sees them through a .pth file that appends Debian's dist-packages to sys.path, so
 # the venv's own numpy, yaml, Pillow come first.
