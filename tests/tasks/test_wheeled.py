@@ -9,11 +9,12 @@ from gymnasium.utils.env_checker import check_env
 
 import dpmpb.tasks as tasks
 from dpmpb.errors import ConfigError
+from dpmpb.experiments.wheeled import random_moves
 from dpmpb.tasks import wheeled
 
 ALL = wheeled.CONDITIONS + wheeled.UNSEEN
 BACK = (-0.2, 0.0)
-TRIALS = 16
+TRIALS = 32
 STEPS = 15  # 3 s of commands after the rotation
 
 
@@ -41,7 +42,10 @@ def after_rotation_trials(condition, policy_name):
         "back": lambda t: BACK,
         "forward_first": lambda t: (0.15, 0.0) if t < 2 else BACK,
         "forward": lambda t: (0.2, 0.0),
-        "back_turning_against": lambda t: (-0.2, -0.5),  # the scenario turned counter-clockwise
+        # The scenario turned counter-clockwise: a negative rotation turns against it.
+        "turn_against_then_back": lambda t: (0.0, -0.5) if t < 3 else BACK,
+        "back_turning_against": lambda t: (-0.2, -0.25),
+        "back_turning_same": lambda t: (-0.2, 0.25),
     }
     return np.array([backward_displacement(condition, policies[policy_name], s) for s in range(TRIALS)])
 
@@ -134,17 +138,26 @@ def test_tracks_commands_and_clips_them():
 def test_backing_after_a_rotation_gets_stuck_in_some_trials_in_the_room():
     back = after_rotation_trials("room", "back")
     stuck = back > -0.05
-    # Measured: 12 of these 16 seeds stuck (displacement about -0.01 m), 50% over 32 other seeds; the others back
-    # 0.18 to 0.49 m: the outcome is all or nothing (a rare trial breaks free late and lands in between). The bounds
-    # allow for 16 draws of a coin (P(outside) < 2% at p = 0.5) and fail if backing always or never works.
-    assert 0.25 <= stuck.mean() <= 0.8
-    assert np.mean(stuck | (back < -0.15)) >= 0.8
-    # Moving forward for 0.4 s first swings the casters behind their axes: every trial then backs (about 0.4 m).
-    assert np.all(after_rotation_trials("room", "forward_first") < -0.3)
-    # Turning against the previous rotation while backing swings them round as well (measured 0.30 to 0.46 m).
-    assert np.all(after_rotation_trials("room", "back_turning_against") < -0.25)
-    # Driving forward from the same sideways casters is reliable (about 0.58 m in 3 s).
+    # Measured: 10 of these 32 seeds stuck (displacement about -0.01 m), 25 of seeds 0-63; the others back 0.4 to
+    # 0.54 m: the outcome is all or nothing (one trial in 64 breaks free late and lands in between). The bounds allow
+    # for 32 draws (P(outside) < 1% at p = 0.45) and fail if backing always or never works.
+    assert 0.2 <= stuck.mean() <= 0.8
+    assert np.mean(stuck | (back < -0.15)) >= 0.9
+    # Driving forward from the same sideways casters is reliable (about 0.56 m in 3 s).
     assert np.all(after_rotation_trials("room", "forward") > 0.45)
+
+
+def test_a_short_drive_forward_frees_the_casters_and_turning_does_not():
+    stuck = after_rotation_trials("room", "back") > -0.05
+    # 0.4 s forward at 0.15 m/s (about 4 cm, a caster trail or so) swings the casters behind their axes: every
+    # trial then backs, about 0.4 m in the remaining 2.6 s.
+    assert np.all(after_rotation_trials("room", "forward_first") < -0.3)
+    # Turning in place does not: the casters roll round their circles as the base turns, leading or trailing, and
+    # stay sideways to the body, so the trials that straight back leaves stuck stay stuck (measured: all of them
+    # after turning against the rotation first, all but one backing while turning against or the same way).
+    for turning in ("turn_against_then_back", "back_turning_against", "back_turning_same"):
+        still_stuck = after_rotation_trials("room", turning)[stuck] > -0.05
+        assert still_stuck.mean() >= 0.7, turning
 
 
 def test_stuck_base_pushes_at_its_limit_without_moving():
@@ -193,19 +206,26 @@ def test_random_motion_is_safe(condition):
 
 
 def test_random_motion_records_stuck_and_free_backing_in_the_room():
-    # Four random-walk episodes: backward commands sometimes move the base and sometimes leave it stuck, so the
-    # data hold the stochastic transition that a mean-variance model has to learn. Not so on the corridor floor.
+    # The experiment's recorded motion (turns, stops and drives): backward commands after a turn sometimes move the
+    # base and sometimes leave it stuck, so the data hold the stochastic transition that a mean-variance model has to
+    # learn. Not so on the corridor floor. Measured over four 300-step episodes: 16 stuck and 121 free steps of
+    # straight backing in the room, 0 and 148 in the corridor.
     counts = {}
     for floor in ("room", "corridor"):
         stuck = free = 0
         for seed in range(4):
-            obs, commands, _, _, _ = walk_rollout(floor, seed=seed)
-            back = commands[:, 0] < -0.1
-            stuck += np.sum(back & (np.abs(obs[:, 0]) < 0.02))
-            free += np.sum(back & (obs[:, 0] < -0.08))
+            policy = random_moves(seed)
+            env = wheeled.make(floor)
+            obs, _ = env.reset(seed=seed)
+            for k in range(300):
+                u = policy(obs, k)
+                obs = env.step(u)[0]
+                straight_back = u[0] < -0.1 and u[1] == 0.0
+                stuck += straight_back and abs(obs[0]) < 0.02
+                free += straight_back and obs[0] < -0.08
         counts[floor] = stuck, free
-    assert counts["room"][0] >= 20 and counts["room"][1] >= 100
-    assert counts["corridor"][0] < counts["room"][0] / 5 and counts["corridor"][1] >= 100
+    assert counts["room"][0] >= 8 and counts["room"][1] >= 60
+    assert counts["corridor"][0] < counts["room"][0] / 4 and counts["corridor"][1] >= 80
 
 
 def test_push_moves_the_base():

@@ -1,11 +1,15 @@
 """Wheeled base with passive swivel casters on two floors (the paper's Fetch experiment).
 
 The robot (MJCF in `assets/wheeled.xml`): a 56 kg differential-drive base, two driven wheels (radius 6.5 cm,
-track 0.44 m) on sprung vertical suspension, and four passive swivel casters at the corners. Each caster is a fork
-on a vertical swivel hinge with a 3 cm trail (the wheel's axle sits behind the swivel axis), dry friction in the
-swivel bearing, and a return spring that pulls the wheel to trail behind the axis, the orientation that forward
-travel gives. The base's own low-level controller turns the body-velocity command into wheel-rate targets and
-servos them with a limited torque budget for translation (a 100 N push on the floor) and another for rotation.
+track 0.44 m) on sprung vertical suspension, and four passive swivel casters at the corners, 0.2 m from the
+turning centre. Each caster is a fork on a vertical swivel hinge with a 3 cm trail (the wheel's axle sits behind
+the swivel axis), dry friction in the swivel bearing (0.5 N m) and a weak return spring (0.3 N m at 90 degrees)
+that pulls the wheel to trail behind the axis, the orientation that forward travel gives. The spring stands in for
+what makes the real base drive forward easily (the paper suspects its suspension); it is weaker than the bearing
+friction, so it cannot swing a caster by itself, but it helps every swing towards trailing forward and resists
+every swing away from it. The base's own low-level controller turns the body-velocity command into wheel-rate
+targets and servos them with a limited torque budget for translation (a 100 N push on the floor) and another for
+rotation, so that a saturated push does not lose the heading.
 
 Signals, in observation order (2 values, float32):
 
@@ -20,18 +24,25 @@ rotation in `[-1.0, 1.0]` rad/s (`W_REF_LOW`, `W_REF_HIGH`; clipped inside). One
 Conditions (`FLOORS`, the floor's sliding friction coefficient): `room` (0.9, a grippy carpet-like floor) and
 `corridor` (0.15, a polished floor); unseen: `hall` (0.4). On the room floor the casters grip, so a sideways push
 on a caster turns it about its swivel; on the corridor floor the floor cannot hold the force needed to turn a stiff
-caster, so the casters skid sideways instead, and the drive wheels slip when the base accelerates or turns hard.
+caster (0.15 times a caster's 60 N of load is 9 N), so the casters skid sideways instead, and the drive wheels slip
+when the base accelerates or turns hard.
 
 Phenomenon (`reset(options={"scenario": "after_rotation"})`): after the base rotates one full turn in place,
-every caster stands roughly sideways to the body, tangent to its circle around the centre. Driving forward from
-there is reliable: the return springs help the casters swing round. Backing, each caster has to turn against its
-return spring as well as its bearing friction, which takes about as much force as the translation budget; whether
-the casters give way depends on their exact angles and frictions (drawn per episode from `np_random`), so a
-constant backward command either gets the base moving within a second or leaves it stuck (translation stays near
-0 while the servo pushes at its limit; about half of the seeds). A short forward motion first (even 0.2 s at
-0.1 m/s) swings the casters behind their axes, and the base then backs without trouble: the casters lead, held
-straight by their springs. Turning against the previous rotation while backing also frees them; turning the same
-way does not. On the corridor and hall floors the casters skid, and backing after a rotation always works.
+every caster trails its circle round the turning centre, sideways to the body. Backing from there, all four casters
+have to swing round from standstill at once, against their bearing friction and return springs; the lateral force
+that takes at each wheel, about (0.5 + 0.3) N m over the 3 cm trail = 27 N, is what the translation budget can just
+give for four. Whether they give way depends on the floor patch under the base and each caster's own state
+(`CASTER_WEAR`, `PATCH`, `CASTER_JITTER`), so a constant backward command either gets the base moving within about
+a second or leaves it stuck (translation near 0 while the servo pushes at its limit): measured over seeds 1000 to
+1063, straight back (-0.2, 0) backs more than 0.15 m in 4 s in 36 of 64, a stuck one moves about 1 cm. Driving
+forward is reliable (64 of 64): the springs help. A short drive forward first (0.4 s at 0.15 m/s, about 4 cm, a
+caster trail) swings the casters behind their axes; backing, they then lead, start with little resistance and swing
+round one by one while the base already moves: 64 of 64 (0.4 s at 0.1 m/s: 58, 0.2 s: 41). Turning in place does
+not free them: the casters roll round their circles, trailing or leading (the bearing friction holds a leading
+caster), and stay sideways: turning against the rotation for 0.6 s, then straight back, 38 of 64; backing while
+turning against it (-0.2, -0.25) 43, the same way (-0.2, 0.25) 36, rotation alternating 38. On the corridor floor
+the casters skid sideways instead, and backing after a rotation always works, as on the unseen hall floor (32 of
+32 each).
 
 Scenarios (`options["scenario"]`): `rest` (default) starts at rest with the casters at random angles;
 `after_rotation` then turns the base one full turn (`options["direction"]`: +1 counter-clockwise, the default, or
@@ -66,6 +77,8 @@ DEFAULT_CONDITION = "room"
 
 CASTERS = ("fl", "fr", "rl", "rr")
 """Caster order: front-left, front-right, rear-left, rear-right."""
+CASTER_RADIUS = 0.2
+"""Distance (m) of the casters' swivel axes from the base's turning centre, the middle of the drive axle."""
 
 CONTROL_PERIOD = 0.2
 """Seconds per env step (the paper's 5 Hz)."""
@@ -79,9 +92,16 @@ OBS_LIMIT = np.array([2.0, 4.0])
 
 FRICTION_JITTER = 0.1
 """Per-episode relative spread of the floor friction (uniform, +-10%): a floor is never the same everywhere."""
-CASTER_JITTER = 0.4
-"""Relative spread (uniform, +-40%) of each caster's swivel friction and return spring: worn casters differ from one
-another, and this is what makes backing after a rotation succeed in some trials and not others."""
+CASTER_WEAR = 0.35
+"""Relative spread (uniform, +-35%) of the swivel friction and return spring of all four casters together: the
+floor's pile and the grit in the casters' bearings differ from place to place. This is what makes backing after a
+rotation succeed in some trials and not others."""
+PATCH = 0.3
+"""Side (m) of the square floor patches over which the common factor (`CASTER_WEAR`) is the same: it is a property
+of where the base stands (drawn per patch and per episode), so a base that turns in place or is stuck keeps its
+patch, and an episode that drives across many patches does not have casters of its own."""
+CASTER_JITTER = 0.1
+"""Relative spread (uniform, +-10%) of each caster's own friction and spring around the episode's common value."""
 CASTER_RACE = np.pi
 """Swivel angle (rad) over which a caster's friction and spring factors are redrawn once on average: a worn bearing
 does not turn equally freely all round its race. So the casters' stiffness changes as they swivel, inside an
@@ -155,6 +175,10 @@ class WheeledBaseEnv(Rendering, gymnasium.Env):
         self._friction0 = float(m.geom_friction[self._floor, 0])
         self._swivel_friction0 = m.dof_frictionloss[self._swivel_dof].copy()
         self._spring0 = m.tendon_stiffness[self._springs].copy()
+        self._wear = 1.0
+        self._own = np.ones((2, 4))
+        self._floor_seed = 0
+        self._patch: tuple[int, int] | None = None
         self._push_force = np.zeros(3)
         self._push_body = self._base
         self._push_steps = 0
@@ -207,24 +231,32 @@ class WheeledBaseEnv(Rendering, gymnasium.Env):
                 if self._push_steps == 0:
                     d.xfrc_applied[self._push_body, :3] = 0.0
             left -= n
-        # Each caster gets new factors with a probability set by how far it swivelled in this period.
-        swivelled = np.abs(d.qpos[self._swivel_qpos] - swivel0)
-        self._redraw_casters(self.np_random.random(4) < swivelled / CASTER_RACE)
         x1, y1, yaw1 = self._pose()
         turn = float(_wrap(yaw1 - yaw0))
         heading = yaw0 + turn / 2.0  # the displacement is projected on the mid-period heading
         forward = np.cos(heading) * (x1 - x0) + np.sin(heading) * (y1 - y0)
+        # Each caster gets new own factors with a probability set by how far it swivelled in this period; the
+        # common factor follows the floor patch the base stands on.
+        swivelled = np.abs(d.qpos[self._swivel_qpos] - swivel0)
+        self._redraw_casters(self.np_random.random(4) < swivelled / CASTER_RACE)
         self._last_w = np.array([forward, turn]) / CONTROL_PERIOD
 
     def _redraw_casters(self, which: np.ndarray) -> None:
-        """New swivel friction and return spring factors for the casters selected by `which` `(4,)`."""
+        """New own friction and spring factors for the casters selected by `which` `(4,)`; the patch's factor."""
         n = int(which.sum())
-        if n == 0:
+        if n:
+            self._own[:, which] = self.np_random.uniform(1 - CASTER_JITTER, 1 + CASTER_JITTER, (2, n))
+        x, y, _ = self._pose()
+        patch = (int(np.floor(x / PATCH + 0.5)), int(np.floor(y / PATCH + 0.5)))
+        if patch != self._patch:
+            self._patch = patch
+            field = np.random.default_rng((self._floor_seed, patch[0] % 2**31, patch[1] % 2**31))
+            self._wear = float(field.uniform(1 - CASTER_WEAR, 1 + CASTER_WEAR))
+        elif not n:
             return
-        rng, m = self.np_random, self.model
-        dof, springs = self._swivel_dof[which], self._springs[which]
-        m.dof_frictionloss[dof] = self._swivel_friction0[which] * rng.uniform(1 - CASTER_JITTER, 1 + CASTER_JITTER, n)
-        m.tendon_stiffness[springs] = self._spring0[which] * rng.uniform(1 - CASTER_JITTER, 1 + CASTER_JITTER, n)
+        m = self.model
+        m.dof_frictionloss[self._swivel_dof] = self._swivel_friction0 * self._wear * self._own[0]
+        m.tendon_stiffness[self._springs] = self._spring0 * self._wear * self._own[1]
 
     def _rotate_in_place(self, direction: float, speed: float) -> tuple[np.ndarray, np.ndarray]:
         """Turn one full turn at `speed` rad/s, then stop; returns the observations and commands of the way."""
@@ -265,8 +297,10 @@ class WheeledBaseEnv(Rendering, gymnasium.Env):
             raise ValueError(f"wheeled: rotation_speed must be in [0.05, {W_REF_HIGH[1]}] rad/s, got {speed}")
         m, d, rng = self.model, self.data, self.np_random
         m.geom_friction[self._floor, 0] = self._friction0 * rng.uniform(1 - FRICTION_JITTER, 1 + FRICTION_JITTER)
-        self._redraw_casters(np.ones(4, bool))
         mujoco.mj_resetData(m, d)
+        # The floor's patches are new in every episode; the base starts in the middle of one.
+        self._floor_seed, self._patch = int(rng.integers(2**31)), None
+        self._redraw_casters(np.ones(4, bool))
         d.qpos[self._swivel_qpos] = rng.uniform(-np.pi, np.pi, size=4)
         self._push_steps = 0
         d.ctrl[:] = 0.0

@@ -58,13 +58,14 @@
 
       <!-- Casters: a fork on a vertical swivel (hinge z) 7 cm up, the wheel's axle 3 cm behind the swivel axis
            (the trail) and 4 cm below it. Swivel joint angle 0 = wheel trailing behind the axis, the orientation
-           that forward travel gives. The swivel bearing has dry friction (frictionloss, 0.3 N m, jittered per
-           episode: old, stiff casters); its armature keeps that friction stiff instead of letting it creep.
+           that forward travel gives. The swivel bearing has dry friction (frictionloss, 0.5 N m, scaled by the
+           floor patch and per caster on the Python side: old, stiff casters); its armature and its impedance
+           (solimpfriction near 1) keep that friction stiff: a stuck caster creeps 0.2 to 2 degrees/s.
            A return spring (tendon below) pulls each caster towards angle 0. A sphere stands in for the wheel:
            it rolls only about its axle hinge and must slide to move sideways, exactly like a narrow wheel. -->
       <site name="anchor_fl" pos="0.13 0.08 0.07"/>
       <body name="fork_fl" pos="0.18 0.08 0.07">
-        <joint name="swivel_fl" type="hinge" axis="0 0 1" frictionloss="0.3" damping="0.01" armature="0.01"/>
+        <joint name="swivel_fl" type="hinge" axis="0 0 1" frictionloss="0.5" solimpfriction="0.99 0.999 0.001" damping="0.01" armature="0.01"/>
         <site name="hook_fl" pos="-0.02 0 0"/>
         <inertial pos="-0.015 0 -0.02" mass="0.3" diaginertia="2e-4 2e-4 2e-4"/>
         <geom class="visual" type="capsule" fromto="0 0 0 -0.03 0 -0.04" size="0.006" rgba="0.5 0.5 0.5 1"/>
@@ -75,7 +76,7 @@
       </body>
       <site name="anchor_fr" pos="0.13 -0.08 0.07"/>
       <body name="fork_fr" pos="0.18 -0.08 0.07">
-        <joint name="swivel_fr" type="hinge" axis="0 0 1" frictionloss="0.3" damping="0.01" armature="0.01"/>
+        <joint name="swivel_fr" type="hinge" axis="0 0 1" frictionloss="0.5" solimpfriction="0.99 0.999 0.001" damping="0.01" armature="0.01"/>
         <site name="hook_fr" pos="-0.02 0 0"/>
         <inertial pos="-0.015 0 -0.02" mass="0.3" diaginertia="2e-4 2e-4 2e-4"/>
         <geom class="visual" type="capsule" fromto="0 0 0 -0.03 0 -0.04" size="0.006" rgba="0.5 0.5 0.5 1"/>
@@ -86,7 +87,7 @@
       </body>
       <site name="anchor_rl" pos="-0.23 0.08 0.07"/>
       <body name="fork_rl" pos="-0.18 0.08 0.07">
-        <joint name="swivel_rl" type="hinge" axis="0 0 1" frictionloss="0.3" damping="0.01" armature="0.01"/>
+        <joint name="swivel_rl" type="hinge" axis="0 0 1" frictionloss="0.5" solimpfriction="0.99 0.999 0.001" damping="0.01" armature="0.01"/>
         <site name="hook_rl" pos="-0.02 0 0"/>
         <inertial pos="-0.015 0 -0.02" mass="0.3" diaginertia="2e-4 2e-4 2e-4"/>
         <geom class="visual" type="capsule" fromto="0 0 0 -0.03 0 -0.04" size="0.006" rgba="0.5 0.5 0.5 1"/>
@@ -97,7 +98,7 @@
       </body>
       <site name="anchor_rr" pos="-0.23 -0.08 0.07"/>
       <body name="fork_rr" pos="-0.18 -0.08 0.07">
-        <joint name="swivel_rr" type="hinge" axis="0 0 1" frictionloss="0.3" damping="0.01" armature="0.01"/>
+        <joint name="swivel_rr" type="hinge" axis="0 0 1" frictionloss="0.5" solimpfriction="0.99 0.999 0.001" damping="0.01" armature="0.01"/>
         <site name="hook_rr" pos="-0.02 0 0"/>
         <inertial pos="-0.015 0 -0.02" mass="0.3" diaginertia="2e-4 2e-4 2e-4"/>
         <geom class="visual" type="capsule" fromto="0 0 0 -0.03 0 -0.04" size="0.006" rgba="0.5 0.5 0.5 1"/>
@@ -112,12 +113,14 @@
   <tendon>
     <!-- Caster return springs: a zero-rest-length tension spring from a point on the fork 2 cm behind the swivel
          axis to a point on the chassis 5 cm behind it. Its energy k L^2 / 2 gives a torque k (0.02)(0.05) sin(a)
-         = 0.6 sin(a) N m towards angle 0 (k = 600 N/m, jittered per episode): forward travel is helped by it,
-         backing out of a sideways caster has to turn the caster against it. -->
-    <spatial name="return_fl" stiffness="600" springlength="0 0"><site site="anchor_fl"/><site site="hook_fl"/></spatial>
-    <spatial name="return_fr" stiffness="600" springlength="0 0"><site site="anchor_fr"/><site site="hook_fr"/></spatial>
-    <spatial name="return_rl" stiffness="600" springlength="0 0"><site site="anchor_rl"/><site site="hook_rl"/></spatial>
-    <spatial name="return_rr" stiffness="600" springlength="0 0"><site site="anchor_rr"/><site site="hook_rr"/></spatial>
+         = 0.3 sin(a) N m towards angle 0 (k = 300 N/m, scaled like the friction): forward travel is helped by it,
+         backing out of a sideways caster has to turn the caster against it. It is weaker than the bearing
+         friction, so it never swings a caster on its own (a stronger one swung leading casters round through
+         angle 0, and turning in place freed the base). -->
+    <spatial name="return_fl" stiffness="300" springlength="0 0"><site site="anchor_fl"/><site site="hook_fl"/></spatial>
+    <spatial name="return_fr" stiffness="300" springlength="0 0"><site site="anchor_fr"/><site site="hook_fr"/></spatial>
+    <spatial name="return_rl" stiffness="300" springlength="0 0"><site site="anchor_rl"/><site site="hook_rl"/></spatial>
+    <spatial name="return_rr" stiffness="300" springlength="0 0"><site site="anchor_rr"/><site site="hook_rr"/></spatial>
     <!-- The base controller works in body coordinates: the mean and half the difference of the wheel angles. -->
     <fixed name="translation"><joint joint="wheel_l" coef="0.5"/><joint joint="wheel_r" coef="0.5"/></fixed>
     <fixed name="rotation"><joint joint="wheel_l" coef="-0.5"/><joint joint="wheel_r" coef="0.5"/></fixed>
