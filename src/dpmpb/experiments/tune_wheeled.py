@@ -8,10 +8,11 @@ seeds 0-9 of `docs/results.md`), this trains the experiment's model exactly as `
 - the w1 = 0.3 arm (the config's objective, the paper's variance term) and
 - the w1 = 0 arm (the same objective without the variance term), the ablation, which gets the same care.
 
-Every grid point is the config's `control` section with `horizon` and `gamma_max` replaced. Each arm's setting is
-the one with the most successes over all tuning trials of all seeds (ties: the shorter horizon, then the smaller
-`gamma_max`, so the cheaper controller). The Wrong arm is the w1 = 0.3 controller with the corridor's PB and is not
-tuned apart; the plain command and straight back while turning against are fixed commands without parameters.
+Every grid point is the config's `control` section with `horizon`, `gamma_max` and `n_epoch` replaced. Each arm's
+setting is the one with the most successes over all tuning trials of all seeds (ties: the shorter horizon, then
+fewer epochs, then the smaller `gamma_max`: the cheaper controller). The Wrong arm is the w1 = 0.3 controller with
+the corridor's PB and is not tuned apart; the plain command and straight back while turning against are fixed
+commands without parameters.
 
 It prints a table of successes per setting and arm, the choice, and writes `DIR/tuning.json` (and each seed's model
 under `DIR/seed-S/`, reused by a second run with the same sizes). Put the chosen settings into
@@ -34,8 +35,8 @@ from dpmpb.fileio import atomic_write_text
 from dpmpb.modelfile import load_model
 from dpmpb.tasks import wheeled
 
-GRID = {"horizon": (8, 12, 16), "gamma_max": (0.5, 1.0, 2.0)}
-"""The settings tried for both arms (the shipped config's horizon 8 and gamma_max 1.0 among them)."""
+GRID = {"horizon": (8, 16), "gamma_max": (1.0, 2.0), "n_epoch": (3, 10)}
+"""The settings tried for both arms (the shipped config's horizon 8, gamma_max 1.0 and 3 epochs among them)."""
 
 
 def trained(out: Path, seed: int, quick: bool) -> tuple[Any, dict[str, np.ndarray], Experiment]:
@@ -96,7 +97,12 @@ def tune(out: Path, seeds: list[int], trials: int, quick: bool = False) -> dict[
                 print(f"  {arm:6s} {json.dumps(point)}: {ok}/{trials} (forward first {ff})", flush=True)
     choice = {}
     for arm, rows in table.items():
-        best = max(rows, key=lambda k: (sum(rows[k]), -json.loads(k)["horizon"], -json.loads(k)["gamma_max"]))
+
+        def rank(k: str, rows: dict = rows) -> tuple:
+            v = json.loads(k)
+            return (sum(rows[k]), -v["horizon"], -v["n_epoch"], -v["gamma_max"])
+
+        best = max(rows, key=rank)
         choice[arm] = {"settings": json.loads(best), "successes": sum(rows[best]), "of": trials * len(seeds)}
     result = {
         "seeds": seeds,
@@ -125,10 +131,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[100, 101, 102], help="development experiment seeds")
     ap.add_argument("--trials", type=int, default=24, help="tuning trials per seed and setting")
     ap.add_argument("--quick", action="store_true", help="the quick run's sizes (a smoke test of this script)")
+    ap.add_argument("--train-only", action="store_true", help="train and keep the seeds' models, run no trials")
     a = ap.parse_args(argv)
     reserved = sorted(set(a.seeds) & set(range(10)))
     if reserved:
         ap.error(f"--seeds {reserved}: experiment seeds 0-9 are kept for evaluation (docs/results.md)")
+    if a.train_only:
+        for seed in a.seeds:
+            trained(a.out / f"seed-{seed}", seed, a.quick)
+        return
     tune(a.out, a.seeds, a.trials, a.quick)
 
 

@@ -78,16 +78,17 @@ class MotionDesign:
     """Probability of a stop (zero command) after a turn, before the drive."""
     stop_hold: tuple[int, int] = (1, 3)
     """Steps a stop is held."""
-    drive_hold: tuple[int, int] = (3, 8)
+    drive_hold: tuple[int, int] = (2, 6)
     """Steps a drive segment is held: straight (forward or back) or, with probability `mixed`, anywhere in the box.
-    Long enough to show whether a backing after a turn gets going (a free one takes about 1 s to reach speed)."""
+    Long enough to show whether a backing after a turn gets going (a free one takes about 1 s to reach speed), short
+    enough that the next command stays unpredictable (holds of 3 to 8 steps brought L_n of w_ref down to 0.30)."""
     mixed: float = 0.2
     """Probability that a drive segment draws its command anywhere in the command box instead of straight."""
     more: float = 0.6
     """Probability that a drive segment is followed by another one (else by a turn)."""
 
 
-FULL = Sizes(5, 500, 100, 30, 300, 2, 64)
+FULL = Sizes(12, 500, 100, 30, 300, 2, 64)
 QUICK = Sizes(3, 300, 40, 15, 200, 1, 8)
 
 W_REF_ORIG = np.array([-0.2, 0.0])
@@ -105,9 +106,10 @@ scenario's counter-clockwise turn (a fixed command, no parameter chosen on resul
 ALPHA = 0.05
 """One-sided significance level of the backing orderings' sign tests."""
 
-NO_VARIANCE_CONTROL: dict[str, Any] = {}
+NO_VARIANCE_CONTROL: dict[str, Any] = {"horizon": 8, "gamma_max": 1.0, "n_epoch": 3}
 """The w1 = 0 arm's own controller settings over the config's `control` section (the w1 = 0.3 arm's): each arm got
-the best of the same grid on the same tuning trials (`dpmpb.experiments.tune_wheeled`)."""
+the best of the same grid on the same 72 tuning trials at experiment seeds 100-102 (`dpmpb.experiments.tune_wheeled`;
+49/72 for each arm, the plain command 42/72)."""
 
 METHODS = ("w1_0.3_correct", "w1_0_correct", "w1_0.3_wrong", "plain_command", "plain_turning_against")
 LABELS = {

@@ -15,7 +15,8 @@ model:
   units: [50, 20, 10, 10, 10, 10, 20, 50]
   mean_variance: true
 
-# Tentative (the paper: 9 episodes of about 600 steps of random commands, floors alternated).
+# The paper: 9 episodes of about 600 steps of random commands, floors alternated. The experiment records 12
+# episodes of 500 steps per floor (experiments/wheeled.py FULL; its `random_moves`) and sets the epochs itself.
 train:
   n_step: 10
   n_burn: 5
@@ -39,13 +40,14 @@ online:
 
 # Stable backing (paper eq. fetch-control-loss): h = ||w_ref_orig - w_pred||_2 + w1 ||v_pred||_2, w1 = 0.3.
 # No ref: the caller sets w_ref_orig (e.g. straight back, (-0.2, 0)) at every step. Set the variance weight to 0
-# for the paper's w1 = 0 baseline. gamma_max and normalize_grad are tentative: one control step must be able to
-# turn a backward command into a short forward one (about two data standard deviations).
+# for the paper's w1 = 0 baseline. horizon, gamma_max and n_epoch: the best of a grid (horizon 8 or 16, gamma_max
+# 1 or 2, 3 or 10 epochs) on 72 tuning trials at experiment seeds 100-102 (`python -m
+# dpmpb.experiments.tune_wheeled`): 49/72 here, 45 to 49 over the grid, the plain command 42/72.
 control:
   horizon: 8
   n_batch: 4
   n_epoch: 3
-  gamma_max: 1.0
+  gamma_max: 2.0
   normalize_grad: true
   objective:
     - {term: target, signal: w, weight: 1.0}
