@@ -15,7 +15,9 @@ the corridor's PB and is not tuned apart; the plain command and straight back wh
 commands without parameters.
 
 It prints a table of successes per setting and arm, the choice, and writes `DIR/tuning.json` (and each seed's model
-under `DIR/seed-S/`, reused by a second run with the same sizes). Put the chosen settings into
+under `DIR/seed-S/`, reused by a second run with the same sizes). `--weights 1 3` adds arms with other variance
+weights over the same grid; `--physics 64` prints instead the fixed-command table after the rotation by which the
+env's caster friction and spring were set (`physics_table`). Put the chosen settings into
 `configs/wheeled.yaml` (`control`, the w1 = 0.3 arm) and `experiments/wheeled.py` (`NO_VARIANCE_CONTROL`).
 """
 
@@ -35,8 +37,45 @@ from dpmpb.fileio import atomic_write_text
 from dpmpb.modelfile import load_model
 from dpmpb.tasks import wheeled
 
+FIXED_COMMANDS = {
+    "straight back": lambda k: (-0.2, 0.0),
+    "0.2 s forward at 0.1 m/s, then back": lambda k: (0.1, 0.0) if k < 1 else (-0.2, 0.0),
+    "0.4 s forward at 0.1 m/s, then back": lambda k: (0.1, 0.0) if k < 2 else (-0.2, 0.0),
+    "0.4 s forward at 0.15 m/s, then back": lambda k: (0.15, 0.0) if k < 2 else (-0.2, 0.0),
+    "back turning against (-0.25 rad/s)": lambda k: (-0.2, -0.25),
+    "back turning against (-0.5 rad/s)": lambda k: (-0.2, -0.5),
+    "back turning the same way (0.25 rad/s)": lambda k: (-0.2, 0.25),
+    "back, rotation alternating 0.3 rad/s": lambda k: (-0.2, 0.3 * (-1) ** k),
+    "0.6 s turning against in place, then back": lambda k: (0.0, -0.5) if k < 3 else (-0.2, 0.0),
+    "straight back at -0.3 m/s": lambda k: (-0.3, 0.0),
+}
+"""Fixed commands after the env's `after_rotation` scenario (counter-clockwise), for `physics_table`."""
+
 GRID = {"horizon": (8, 16), "gamma_max": (1.0, 2.0), "n_epoch": (3, 10)}
 """The settings tried for both arms (the shipped config's horizon 8, gamma_max 1.0 and 3 epochs among them)."""
+
+
+def physics_table(n: int, first: int = 1000, floors: tuple[str, ...] = ("room", "corridor", "hall")) -> None:
+    """Print how often each of `FIXED_COMMANDS` backs more than `SUCCESS_BACK` m after the rotation.
+
+    Over env seeds `first` .. `first + n - 1`, `BACK_STEPS` steps each: the figures of the env's docstring, by which
+    its caster friction and spring were set (straight back stuck in about half of the room's trials, a short drive
+    forward freeing them, turning not).
+    """
+    for floor in floors:
+        for name, command in FIXED_COMMANDS.items():
+            ok = 0
+            for seed in range(first, first + n):
+                env = wheeled.make(floor)
+                _, info = env.reset(seed=seed, options={"scenario": "after_rotation"})
+                x0, y0, yaw0 = info["pose"]
+                heading = np.array([np.cos(yaw0), np.sin(yaw0)])
+                disp = []
+                for k in range(W.BACK_STEPS):
+                    info = env.step(command(k))[4]
+                    disp.append(float(heading @ (info["pose"][:2] - (x0, y0))))
+                ok += min(disp) < -W.SUCCESS_BACK
+            print(f"{floor:8s} {name:42s} {ok:3d}/{n}", flush=True)
 
 
 def trained(out: Path, seed: int, quick: bool) -> tuple[Any, dict[str, np.ndarray], Experiment]:
@@ -67,10 +106,16 @@ def trained(out: Path, seed: int, quick: bool) -> tuple[Any, dict[str, np.ndarra
     return learned.model, learned.online_p, exp
 
 
-def tune(out: Path, seeds: list[int], trials: int, quick: bool = False) -> dict[str, Any]:
-    """Run the grid for both arms at every seed; returns (and writes) the table and the choice."""
+def tune(
+    out: Path, seeds: list[int], trials: int, quick: bool = False, weights: tuple[float, ...] = ()
+) -> dict[str, Any]:
+    """Run the grid for both arms at every seed; returns (and writes) the table and the choice.
+
+    `weights`: other variance weights to try as arms of their own over the same grid (the paper's w1 = 0.3 is
+    kept unless one of them does better on the tuning trials).
+    """
     points = [dict(zip(GRID, v, strict=True)) for v in itertools.product(*GRID.values())]
-    table: dict[str, dict[str, list[int]]] = {"w1_0.3": {}, "w1_0": {}}
+    table: dict[str, dict[str, list[int]]] = {"w1_0.3": {}, "w1_0": {}} | {f"w1_{w:g}": {} for w in weights}
     probes = {}
     for seed in seeds:
         model, p, exp = trained(out / f"seed-{seed}", seed, quick)
@@ -86,10 +131,9 @@ def tune(out: Path, seeds: list[int], trials: int, quick: bool = False) -> dict[
         plain = W.run_trials(model, tuning, {"plain": (None, W.W_REF_ORIG)})["plain"]
         print(f"  plain command: {sum(r['success'] for r in plain)}/{trials}", flush=True)
         for point in points:
-            for arm, control in (
-                ("w1_0.3", base.model_copy(update=point)),
-                ("w1_0", W.without_variance(base, point)),
-            ):
+            arms = [("w1_0.3", base.model_copy(update=point)), ("w1_0", W.without_variance(base, point))]
+            arms += [(f"w1_{w:g}", W.with_variance(base.model_copy(update=point), w)) for w in weights]
+            for arm, control in arms:
                 runs = W.run_trials(model, tuning, {arm: (control, p["room"])})[arm]
                 ok = sum(r["success"] for r in runs)
                 table[arm].setdefault(json.dumps(point), []).append(ok)
@@ -109,6 +153,7 @@ def tune(out: Path, seeds: list[int], trials: int, quick: bool = False) -> dict[
         "trials_per_seed": trials,
         "quick": quick,
         "grid": GRID,
+        "weights": list(weights),
         "successes": table,
         "choice": choice,
         "probe": probes,
@@ -125,14 +170,19 @@ def tune(out: Path, seeds: list[int], trials: int, quick: bool = False) -> dict[
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Command line: `python -m dpmpb.experiments.tune_wheeled -o DIR [--seeds 100 101 102] [--trials 24]`."""
+    """Command line: `python -m dpmpb.experiments.tune_wheeled [-o DIR] [--seeds 100 101 102] [--trials 24]`."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("-o", "--out", type=Path, required=True, help="output folder (models are reused from it)")
+    ap.add_argument("-o", "--out", type=Path, default=Path("runs/tune_wheeled"), help="output folder (models reused)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[100, 101, 102], help="development experiment seeds")
     ap.add_argument("--trials", type=int, default=24, help="tuning trials per seed and setting")
     ap.add_argument("--quick", action="store_true", help="the quick run's sizes (a smoke test of this script)")
     ap.add_argument("--train-only", action="store_true", help="train and keep the seeds' models, run no trials")
+    ap.add_argument("--weights", type=float, nargs="*", default=[], help="other variance weights to try (arms)")
+    ap.add_argument("--physics", type=int, metavar="N", help="print the fixed-command table over N env seeds, only")
     a = ap.parse_args(argv)
+    if a.physics:
+        physics_table(a.physics)
+        return
     reserved = sorted(set(a.seeds) & set(range(10)))
     if reserved:
         ap.error(f"--seeds {reserved}: experiment seeds 0-9 are kept for evaluation (docs/results.md)")
@@ -140,7 +190,7 @@ def main(argv: list[str] | None = None) -> None:
         for seed in a.seeds:
             trained(a.out / f"seed-{seed}", seed, a.quick)
         return
-    tune(a.out, a.seeds, a.trials, a.quick)
+    tune(a.out, a.seeds, a.trials, a.quick, tuple(a.weights))
 
 
 if __name__ == "__main__":

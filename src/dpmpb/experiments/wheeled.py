@@ -17,10 +17,13 @@
    the same seeds.
 
 Seeds (`Experiment.seeds`): the episodes are recorded at data seeds, the backing trials and the probe run at
-evaluation seeds; the controllers' settings were chosen on tuning trials at other experiment seeds by
-`dpmpb.experiments.tune_wheeled` (see `CONTROL` and `NO_VARIANCE_CONTROL`). Every claimed ordering is recorded
-with `Experiment.ordering`; the backing orderings are one-sided sign tests on the trials paired by seed, at one
-experiment seed and (`pooled`) over the trials of several.
+evaluation seeds; the controllers' settings were chosen on tuning trials at experiment seeds 100-102 by
+`dpmpb.experiments.tune_wheeled` (the config's `control` section for the w1 = 0.3 arm, `NO_VARIANCE_CONTROL` for
+the w1 = 0 arm). The data design (`MotionDesign`, `FULL`'s episode count) was developed at experiment seed 100 by
+what the recorded data and the trained model's predictions showed (how many turns are followed by a stuck or a
+free backing; the predicted sd of backing after the rotation), not by backing success. Every claimed ordering is
+recorded with `Experiment.ordering`; the backing orderings are one-sided sign tests on the per-trial success,
+paired by trial seed, at one experiment seed and (`pooled`) over the trials of several.
 """
 
 from __future__ import annotations
@@ -135,7 +138,7 @@ def random_moves(seed: int, design: MotionDesign | None = None):
     """Random commands as a base navigates: a turn in place, sometimes a stop, one or more drives, the next turn.
 
     Every segment is held for a random number of steps (`MotionDesign`). The turns are long enough to swing every
-    caster round (turns of 0.2 to 0.6 s leave the casters part way, and backing after them nearly always works),
+    caster round (turns of 0.2 to 0.6 s leave the casters part way, and backing after them mostly works),
     and the drive after a turn goes back as often as forward: the recorded episodes hold the scenario's situation
     (a turn, a stop, a straight drive back) many times over, with its escapes (a drive forward, then back). A fresh
     draw at the end of each segment keeps the next command unpredictable, so structure selection drops w_ref from

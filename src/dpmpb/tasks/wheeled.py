@@ -41,8 +41,8 @@ round one by one while the base already moves: 64 of 64 (0.4 s at 0.1 m/s: 58, 0
 not free them: the casters roll round their circles, trailing or leading (the bearing friction holds a leading
 caster), and stay sideways: turning against the rotation for 0.6 s, then straight back, 38 of 64; backing while
 turning against it (-0.2, -0.25) 43, the same way (-0.2, 0.25) 36, rotation alternating 38. On the corridor floor
-the casters skid sideways instead, and backing after a rotation always works, as on the unseen hall floor (32 of
-32 each).
+the casters skid sideways instead, and backing after a rotation always works, as on the unseen hall floor (64 of
+64 for each of these commands). `python -m dpmpb.experiments.tune_wheeled --physics 64` prints this table.
 
 Scenarios (`options["scenario"]`): `rest` (default) starts at rest with the casters at random angles;
 `after_rotation` then turns the base one full turn (`options["direction"]`: +1 counter-clockwise, the default, or
