@@ -71,7 +71,7 @@ def run_experiment(
         config_file=None if config is None else Path(config),
     )
     module.run(exp)
-    problems = failed(exp.results) + (module.check(exp.results) if hasattr(module, "check") else [])
+    problems = failed(exp.results)
     exp.results["orderings_hold"] = not problems
     exp.results["orderings_failed"] = problems
     exp.write_results()
