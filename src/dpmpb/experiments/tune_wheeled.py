@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from dpmpb.control import Controller
 from dpmpb.experiments import wheeled as W
 from dpmpb.experiments.common import Experiment, learn
 from dpmpb.fileio import atomic_write_text
@@ -51,6 +52,18 @@ FIXED_COMMANDS = {
 }
 """Fixed commands after the env's `after_rotation` scenario (counter-clockwise), for `physics_table`."""
 
+PLANS = {
+    "straight back": lambda k: (-0.2, 0.0),
+    "0.2 s forward at 0.15 m/s, then back": lambda k: (0.15, 0.0) if k < 1 else (-0.2, 0.0),
+    "0.2 s forward at 0.2 m/s, then back": lambda k: (0.2, 0.0) if k < 1 else (-0.2, 0.0),
+    "0.4 s forward at 0.15 m/s, then back": lambda k: (0.15, 0.0) if k < 2 else (-0.2, 0.0),
+    "back turning against (-0.25 rad/s)": lambda k: (-0.2, -0.25),
+    "back turning against (-0.5 rad/s), full speed": lambda k: (-0.3, -0.5),
+}
+"""Open-loop plans after the rotation that `plan_table` scores with the model's objective and runs on the robot."""
+PLAN_WEIGHTS = (0.0, 0.3, 1.0, 3.0)
+"""Variance weights `plan_table` scores the plans with."""
+
 GRID = {"horizon": (8, 16), "gamma_max": (1.0, 2.0), "n_epoch": (3, 10)}
 """The settings tried for both arms (the shipped config's horizon 8, gamma_max 1.0 and 3 epochs among them)."""
 
@@ -64,18 +77,73 @@ def physics_table(n: int, first: int = 1000, floors: tuple[str, ...] = ("room", 
     """
     for floor in floors:
         for name, command in FIXED_COMMANDS.items():
-            ok = 0
-            for seed in range(first, first + n):
-                env = wheeled.make(floor)
-                _, info = env.reset(seed=seed, options={"scenario": "after_rotation"})
-                x0, y0, yaw0 = info["pose"]
-                heading = np.array([np.cos(yaw0), np.sin(yaw0)])
-                disp = []
-                for k in range(W.BACK_STEPS):
-                    info = env.step(command(k))[4]
-                    disp.append(float(heading @ (info["pose"][:2] - (x0, y0))))
-                ok += min(disp) < -W.SUCCESS_BACK
+            ok = sum(_fixed_trial(command, seed, floor) for seed in range(first, first + n))
             print(f"{floor:8s} {name:42s} {ok:3d}/{n}", flush=True)
+
+
+def plan_table(out: Path, seeds: list[int], trials: int, quick: bool = False) -> dict[str, Any]:
+    """What the controller's objective prefers after the rotation, and what works: `PLANS` on the tuning trials.
+
+    For every development seed's model (trained as `trained` does) and each of its tuning trials: the objective
+    `h` of each plan over the control horizon (the config's objective with the variance weight set to each of
+    `PLAN_WEIGHTS`), the model's predicted mean and sd of w_trans on the plan's last step, and whether the plan, sent
+    as a fixed command for `BACK_STEPS` steps, backs the base. Prints per plan: mean h per weight, the trials where
+    it has the lowest h per weight, the predictions and its successes on the robot.
+    """
+    table: dict[str, Any] = {}
+    for seed in seeds:
+        model, p, exp = trained(out / f"seed-{seed}", seed, quick)
+        tuning = exp.seeds.tuning(trials)
+        base = model.config.control
+        n = base.horizon
+        warm = W.Warmup(model)
+        objectives = {w: Controller(model, W.with_variance(base, w)) for w in PLAN_WEIGHTS}
+        h = {name: {w: [] for w in PLAN_WEIGHTS} for name in PLANS}
+        last = {name: [] for name in PLANS}
+        for ts in tuning:
+            obs, info = wheeled.make("room").reset(seed=ts, options={"scenario": "after_rotation"})
+            state = warm(W.prelude_rows(info), p["room"])
+            for name, plan in PLANS.items():
+                u = np.array([plan(k) for k in range(n)], np.float32)
+                rollout = warm.plan_rollout(state, obs, p["room"], u)
+                for w, c in objectives.items():
+                    h[name][w].append(float(c.objective(rollout, c.refs({"w": W.W_REF_ORIG}))))
+                std, mean = model.normalizer.std[0], model.normalizer.mean[0]
+                last[name].append((float(rollout.s[-1, 0] * std + mean), float(np.sqrt(rollout.var[-1, 0]) * std)))
+        print(f"seed {seed}: tuning trials {tuning[0]}..{tuning[-1]}, horizon {n}", flush=True)
+        rows = {}
+        for name, plan in PLANS.items():
+            ok = sum(_fixed_trial(plan, ts) for ts in tuning)
+            best = {
+                w: sum(min(PLANS, key=lambda k, i=i, w=w: h[k][w][i]) == name for i in range(len(tuning)))
+                for w in PLAN_WEIGHTS
+            }
+            m, sd = np.mean(last[name], 0)
+            rows[name] = {
+                "h": {w: float(np.mean(h[name][w])) for w in PLAN_WEIGHTS},
+                "lowest_h": best,
+                "last_mean": float(m),
+                "last_sd": float(sd),
+                "successes": ok,
+            }
+            print(
+                f"  {name:46s} "
+                + " ".join(f"w1={w:g}: h {np.mean(h[name][w]):.2f} best {best[w]:2d}" for w in PLAN_WEIGHTS)
+                + f" | last step: mean {m:+.3f} sd {sd:.3f} m/s | on the robot {ok}/{len(tuning)}",
+                flush=True,
+            )
+        table[seed] = rows
+    return table
+
+
+def _fixed_trial(plan, seed: int, floor: str = "room") -> bool:
+    """Whether the fixed command `plan(k)` backs the base more than `SUCCESS_BACK` m after the rotation at `seed`."""
+    env = wheeled.make(floor)
+    _, info = env.reset(seed=seed, options={"scenario": "after_rotation"})
+    x0, y0, yaw0 = info["pose"]
+    heading = np.array([np.cos(yaw0), np.sin(yaw0)])
+    disp = [float(heading @ (env.step(plan(k))[4]["pose"][:2] - (x0, y0))) for k in range(W.BACK_STEPS)]
+    return min(disp) < -W.SUCCESS_BACK
 
 
 def trained(out: Path, seed: int, quick: bool) -> tuple[Any, dict[str, np.ndarray], Experiment]:
@@ -179,6 +247,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--train-only", action="store_true", help="train and keep the seeds' models, run no trials")
     ap.add_argument("--weights", type=float, nargs="*", default=[], help="other variance weights to try (arms)")
     ap.add_argument("--physics", type=int, metavar="N", help="print the fixed-command table over N env seeds, only")
+    ap.add_argument("--plans", action="store_true", help="print the objective's ranking of fixed plans (plan_table)")
     a = ap.parse_args(argv)
     if a.physics:
         physics_table(a.physics)
@@ -186,6 +255,11 @@ def main(argv: list[str] | None = None) -> None:
     reserved = sorted(set(a.seeds) & set(range(10)))
     if reserved:
         ap.error(f"--seeds {reserved}: experiment seeds 0-9 are kept for evaluation (docs/results.md)")
+    if a.plans:
+        table = plan_table(a.out, a.seeds, a.trials, a.quick)
+        a.out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(a.out / "plans.json", json.dumps(table, indent=2) + "\n")
+        return
     if a.train_only:
         for seed in a.seeds:
             trained(a.out / f"seed-{seed}", seed, a.quick)

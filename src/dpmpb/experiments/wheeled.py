@@ -48,6 +48,7 @@ from dpmpb.experiments.common import (
     paired_sign_test,
 )
 from dpmpb.model import Model
+from dpmpb.objectives import Rollout
 from dpmpb.plots import plot_series
 from dpmpb.tasks import wheeled
 
@@ -181,25 +182,35 @@ class Warmup:
         mean = jnp.asarray(model.normalizer.mean, jnp.float32)
         std = jnp.asarray(model.normalizer.std, jnp.float32)
         self.zero = network.zero_state(layout)
+        n_s = layout.s_dim
 
         @jax.jit
         def advance(state, x, p):
             return network.step(params, layout, (x - mean) / std, p, state)[1]
 
         @jax.jit
-        def plan_sd(state, s_t, p, u_plan):
+        def plan_rollout(state, s_t, p, u_plan):
             # The open-loop expansion of a fixed plan: row 0 holds the observed s_t, later rows the predictions.
             xs = jnp.concatenate([jnp.tile(s_t, (u_plan.shape[0], 1)), u_plan], axis=1)
-            (_, var), _ = network.expand(params, layout, (xs - mean) / std, p, 0, state)
-            return jnp.sqrt(var[:, 0]) * std[0]
+            (m, var), _ = network.expand(params, layout, (xs - mean) / std, p, 0, state)
+            # Row 0 of u: the base stood still before the plan (a zero command, normalised).
+            u_n = (jnp.concatenate([jnp.zeros((1, n_s)), u_plan]) - mean[n_s:]) / std[n_s:]
+            s_n = (s_t - mean[:n_s]) / std[:n_s]
+            return Rollout(jnp.concatenate([s_n[None], m]), u_n, jnp.concatenate([jnp.zeros((1, n_s)), var]), 0)
 
         self._advance = advance
-        self._plan_sd = plan_sd
+        self._plan_rollout = plan_rollout
+        self._std = std
+
+    def plan_rollout(self, state, s_t: np.ndarray, p: np.ndarray, u_plan: np.ndarray) -> Rollout:
+        """The model's `Rollout` (normalised units) of the open-loop plan `u_plan` `(N, 2)` from `state`, `s_t`."""
+        args = (jnp.asarray(s_t, jnp.float32), jnp.asarray(p, jnp.float32), jnp.asarray(u_plan, jnp.float32))
+        return self._plan_rollout(state, *args)
 
     def plan_sd(self, state, s_t: np.ndarray, p: np.ndarray, u_plan: np.ndarray) -> np.ndarray:
         """Predicted sd of w_trans (m/s) at each step of the open-loop plan `u_plan` `(N, 2)` from `state`."""
-        args = (jnp.asarray(s_t, jnp.float32), jnp.asarray(p, jnp.float32), jnp.asarray(u_plan, jnp.float32))
-        return np.asarray(self._plan_sd(state, *args))
+        var = self.plan_rollout(state, s_t, p, u_plan).var[1:, 0]
+        return np.asarray(jnp.sqrt(var) * self._std[0])
 
     def __call__(self, rows: np.ndarray, p: np.ndarray):
         """The state after the rows `(T, S + U)` (data units) from a zero state, with the PB `p`."""
