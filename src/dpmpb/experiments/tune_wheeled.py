@@ -17,7 +17,9 @@ commands without parameters.
 It prints a table of successes per setting and arm, the choice, and writes `DIR/tuning.json` (and each seed's model
 under `DIR/seed-S/`, reused by a second run with the same sizes). `--weights 1 3` adds arms with other variance
 weights over the same grid; `--physics 64` prints instead the fixed-command table after the rotation by which the
-env's caster friction and spring were set (`physics_table`). Put the chosen settings into
+env's caster friction and spring were set (`physics_table`); `--plans` prints how the controller's objective ranks
+fixed plans after the rotation at several variance weights beside what each plan does on the robot (`plan_table`,
+into `DIR/plans.json`). Put the chosen settings into
 `configs/wheeled.yaml` (`control`, the w1 = 0.3 arm) and `experiments/wheeled.py` (`NO_VARIANCE_CONTROL`).
 """
 

@@ -24,6 +24,21 @@ what the recorded data and the trained model's predictions showed (how many turn
 free backing; the predicted sd of backing after the rotation), not by backing success. Every claimed ordering is
 recorded with `Experiment.ordering`; the backing orderings are one-sided sign tests on the per-trial success,
 paired by trial seed, at one experiment seed and (`pooled`) over the trials of several.
+
+Why the variance term does not change the backing here (`python -m dpmpb.experiments.tune_wheeled --plans`, the
+models of experiment seeds 100-102, 24 tuning trials each): the one plan that frees the base on the robot, 0.4 s
+forward at 0.15 m/s then back (24/24 at each seed, straight back 17, 12 and 13), costs 1.0 to 2.5 more in h than
+straight back at w1 = 0 (4.8-4.9 against 2.4-3.7), and the variance term at w1 = 0.3 gives back only 0.1-0.3 of
+it (the predicted sd of w_trans on the horizon's last step 0.018-0.027 m/s against 0.031-0.075): it has the lowest
+h in 0 of the 72 trials at w1 = 0.3 and at w1 = 1, and in 24 (all at seed 102) at w1 = 3. The model also holds
+that 0.2 s forward is almost as good (mean w_trans -0.17 to -0.20 m/s at the end, against -0.19 to -0.20 after
+0.4 s), where the robot backs in 19, 16 and 14 of 24 (its data have no drive shorter than 2 steps), and at seed
+101 it predicts straight back as reliable (mean -0.192 m/s, sd 0.031) where the robot sticks in 12 of 24. The
+gradient search starts at a standstill and stays in the backing basin (forward first in at most 2 of 24 tuning
+trials at any grid setting). Restarting it at every step from three constant plans (standstill, straight back,
+0.15 m/s forward; 10 epochs) and keeping the lowest h (a scratch test, not in this module) did not help: the
+winning plans back fast while turning hard, against or with the rotation, where the model is outside its data;
+at w1 = 3 that backed in 24, 12 and 16 of 24, at w1 = 0 in 22, 12 and 21.
 """
 
 from __future__ import annotations
