@@ -1,0 +1,273 @@
+"""Choose the wheeled experiment's controller settings on tuning trials: `python -m dpmpb.experiments.tune_wheeled`.
+
+For every development experiment seed (default 100, 101, 102: never reported, and disjoint from the evaluation
+seeds 0-9 of `docs/results.md`), this trains the experiment's model exactly as `dpmpb experiment wheeled` does
+(same data design, sizes and config), then runs backing trials at that seed's *tuning* seeds
+(`Experiment.seeds.tuning`, a range no evaluation trial can use) for both controller arms over the same grid:
+
+- the w1 = 0.3 arm (the config's objective, the paper's variance term) and
+- the w1 = 0 arm (the same objective without the variance term), the ablation, which gets the same care.
+
+Every grid point is the config's `control` section with `horizon`, `gamma_max` and `n_epoch` replaced. Each arm's
+setting is the one with the most successes over all tuning trials of all seeds (ties: the shorter horizon, then
+fewer epochs, then the smaller `gamma_max`: the cheaper controller). The Wrong arm is the w1 = 0.3 controller with
+the corridor's PB and is not tuned apart; the plain command and straight back while turning against are fixed
+commands without parameters.
+
+It prints a table of successes per setting and arm, the choice, and writes `DIR/tuning.json` (and each seed's model
+under `DIR/seed-S/`, reused by a second run with the same sizes). `--weights 1 3` adds arms with other variance
+weights over the same grid; `--physics 64` prints instead the fixed-command table after the rotation by which the
+env's caster friction and spring were set (`physics_table`); `--plans` prints how the controller's objective ranks
+fixed plans after the rotation at several variance weights beside what each plan does on the robot (`plan_table`,
+into `DIR/plans.json`). Put the chosen settings into
+`configs/wheeled.yaml` (`control`, the w1 = 0.3 arm) and `experiments/wheeled.py` (`NO_VARIANCE_CONTROL`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dpmpb.control import Controller
+from dpmpb.experiments import wheeled as W
+from dpmpb.experiments.common import Experiment, learn
+from dpmpb.fileio import atomic_write_text
+from dpmpb.modelfile import load_model
+from dpmpb.tasks import wheeled
+
+FIXED_COMMANDS = {
+    "straight back": lambda k: (-0.2, 0.0),
+    "0.2 s forward at 0.1 m/s, then back": lambda k: (0.1, 0.0) if k < 1 else (-0.2, 0.0),
+    "0.4 s forward at 0.1 m/s, then back": lambda k: (0.1, 0.0) if k < 2 else (-0.2, 0.0),
+    "0.4 s forward at 0.15 m/s, then back": lambda k: (0.15, 0.0) if k < 2 else (-0.2, 0.0),
+    "back turning against (-0.25 rad/s)": lambda k: (-0.2, -0.25),
+    "back turning against (-0.5 rad/s)": lambda k: (-0.2, -0.5),
+    "back turning the same way (0.25 rad/s)": lambda k: (-0.2, 0.25),
+    "back, rotation alternating 0.3 rad/s": lambda k: (-0.2, 0.3 * (-1) ** k),
+    "0.6 s turning against in place, then back": lambda k: (0.0, -0.5) if k < 3 else (-0.2, 0.0),
+    "straight back at -0.3 m/s": lambda k: (-0.3, 0.0),
+}
+"""Fixed commands after the env's `after_rotation` scenario (counter-clockwise), for `physics_table`."""
+
+PLANS = {
+    "straight back": lambda k: (-0.2, 0.0),
+    "0.2 s forward at 0.15 m/s, then back": lambda k: (0.15, 0.0) if k < 1 else (-0.2, 0.0),
+    "0.2 s forward at 0.2 m/s, then back": lambda k: (0.2, 0.0) if k < 1 else (-0.2, 0.0),
+    "0.4 s forward at 0.15 m/s, then back": lambda k: (0.15, 0.0) if k < 2 else (-0.2, 0.0),
+    "back turning against (-0.25 rad/s)": lambda k: (-0.2, -0.25),
+    "back turning against (-0.5 rad/s), full speed": lambda k: (-0.3, -0.5),
+}
+"""Open-loop plans after the rotation that `plan_table` scores with the model's objective and runs on the robot."""
+PLAN_WEIGHTS = (0.0, 0.3, 1.0, 3.0)
+"""Variance weights `plan_table` scores the plans with."""
+
+GRID = {"horizon": (8, 16), "gamma_max": (1.0, 2.0), "n_epoch": (3, 10)}
+"""The settings tried for both arms (the shipped config's horizon 8, gamma_max 1.0 and 3 epochs among them)."""
+
+
+def physics_table(n: int, first: int = 1000, floors: tuple[str, ...] = ("room", "corridor", "hall")) -> None:
+    """Print how often each of `FIXED_COMMANDS` backs more than `SUCCESS_BACK` m after the rotation.
+
+    Over env seeds `first` .. `first + n - 1`, `BACK_STEPS` steps each: the figures of the env's docstring, by which
+    its caster friction and spring were set (straight back stuck in about half of the room's trials, a short drive
+    forward freeing them, turning not).
+    """
+    for floor in floors:
+        for name, command in FIXED_COMMANDS.items():
+            ok = sum(_fixed_trial(command, seed, floor) for seed in range(first, first + n))
+            print(f"{floor:8s} {name:42s} {ok:3d}/{n}", flush=True)
+
+
+def plan_table(out: Path, seeds: list[int], trials: int, quick: bool = False) -> dict[str, Any]:
+    """What the controller's objective prefers after the rotation, and what works: `PLANS` on the tuning trials.
+
+    For every development seed's model (trained as `trained` does) and each of its tuning trials: the objective
+    `h` of each plan over the control horizon (the config's objective with the variance weight set to each of
+    `PLAN_WEIGHTS`), the model's predicted mean and sd of w_trans on the plan's last step, and whether the plan, sent
+    as a fixed command for `BACK_STEPS` steps, backs the base. Prints per plan: mean h per weight, the trials where
+    it has the lowest h per weight, the predictions and its successes on the robot.
+    """
+    table: dict[str, Any] = {}
+    for seed in seeds:
+        model, p, exp = trained(out / f"seed-{seed}", seed, quick)
+        tuning = exp.seeds.tuning(trials)
+        base = model.config.control
+        n = base.horizon
+        warm = W.Warmup(model)
+        objectives = {w: Controller(model, W.with_variance(base, w)) for w in PLAN_WEIGHTS}
+        h = {name: {w: [] for w in PLAN_WEIGHTS} for name in PLANS}
+        last = {name: [] for name in PLANS}
+        for ts in tuning:
+            obs, info = wheeled.make("room").reset(seed=ts, options={"scenario": "after_rotation"})
+            state = warm(W.prelude_rows(info), p["room"])
+            for name, plan in PLANS.items():
+                u = np.array([plan(k) for k in range(n)], np.float32)
+                rollout = warm.plan_rollout(state, obs, p["room"], u)
+                for w, c in objectives.items():
+                    h[name][w].append(float(c.objective(rollout, c.refs({"w": W.W_REF_ORIG}))))
+                std, mean = model.normalizer.std[0], model.normalizer.mean[0]
+                last[name].append((float(rollout.s[-1, 0] * std + mean), float(np.sqrt(rollout.var[-1, 0]) * std)))
+        print(f"seed {seed}: tuning trials {tuning[0]}..{tuning[-1]}, horizon {n}", flush=True)
+        rows = {}
+        for name, plan in PLANS.items():
+            ok = sum(_fixed_trial(plan, ts) for ts in tuning)
+            best = {
+                w: sum(min(PLANS, key=lambda k, i=i, w=w: h[k][w][i]) == name for i in range(len(tuning)))
+                for w in PLAN_WEIGHTS
+            }
+            m, sd = np.mean(last[name], 0)
+            rows[name] = {
+                "h": {w: float(np.mean(h[name][w])) for w in PLAN_WEIGHTS},
+                "lowest_h": best,
+                "last_mean": float(m),
+                "last_sd": float(sd),
+                "successes": ok,
+            }
+            print(
+                f"  {name:46s} "
+                + " ".join(f"w1={w:g}: h {np.mean(h[name][w]):.2f} best {best[w]:2d}" for w in PLAN_WEIGHTS)
+                + f" | last step: mean {m:+.3f} sd {sd:.3f} m/s | on the robot {ok}/{len(tuning)}",
+                flush=True,
+            )
+        table[seed] = rows
+    return table
+
+
+def _fixed_trial(plan, seed: int, floor: str = "room") -> bool:
+    """Whether the fixed command `plan(k)` backs the base more than `SUCCESS_BACK` m after the rotation at `seed`."""
+    env = wheeled.make(floor)
+    _, info = env.reset(seed=seed, options={"scenario": "after_rotation"})
+    x0, y0, yaw0 = info["pose"]
+    heading = np.array([np.cos(yaw0), np.sin(yaw0)])
+    disp = [float(heading @ (env.step(plan(k))[4]["pose"][:2] - (x0, y0))) for k in range(W.BACK_STEPS)]
+    return min(disp) < -W.SUCCESS_BACK
+
+
+def trained(out: Path, seed: int, quick: bool) -> tuple[Any, dict[str, np.ndarray], Experiment]:
+    """The model and online PBs of the experiment at `seed` (trained as `run` trains them, or reused from `out`)."""
+    size = W.QUICK if quick else W.FULL
+    exp = Experiment("wheeled", out, quick=quick, seed=seed)
+    config = exp.config(train={"epochs": size.epochs, "select_epochs": size.select_epochs})
+    cache = out / "tuning_model.json"
+    if cache.exists() and (out / "model.safetensors").exists():
+        saved = json.loads(cache.read_text())
+        if saved["sizes"] == list(size.__dict__.values()):
+            return load_model(out / "model.safetensors"), {k: np.asarray(v) for k, v in saved["p"].items()}, exp
+    learned = learn(
+        exp,
+        W.ENTRY,
+        config,
+        wheeled.CONDITIONS,
+        wheeled.UNSEEN,
+        size.episodes,
+        size.steps,
+        size.unseen_episodes,
+        size.online_steps,
+        policy=W.random_moves,
+        what="floor",
+    )
+    p = {k: np.asarray(v).tolist() for k, v in learned.online_p.items()}
+    atomic_write_text(cache, json.dumps({"sizes": list(size.__dict__.values()), "p": p}) + "\n")
+    return learned.model, learned.online_p, exp
+
+
+def tune(
+    out: Path, seeds: list[int], trials: int, quick: bool = False, weights: tuple[float, ...] = ()
+) -> dict[str, Any]:
+    """Run the grid for both arms at every seed; returns (and writes) the table and the choice.
+
+    `weights`: other variance weights to try as arms of their own over the same grid (the paper's w1 = 0.3 is
+    kept unless one of them does better on the tuning trials).
+    """
+    points = [dict(zip(GRID, v, strict=True)) for v in itertools.product(*GRID.values())]
+    table: dict[str, dict[str, list[int]]] = {"w1_0.3": {}, "w1_0": {}} | {f"w1_{w:g}": {} for w in weights}
+    probes = {}
+    for seed in seeds:
+        model, p, exp = trained(out / f"seed-{seed}", seed, quick)
+        tuning = exp.seeds.tuning(trials)
+        base = model.config.control
+        probes[seed] = W.variance_probe(model, W.Warmup(model), p["room"], tuning)
+        print(
+            f"seed {seed}: tuning trials {tuning[0]}..{tuning[-1]}; predicted sd of w_trans after the rotation "
+            f"(room's PB): straight back {probes[seed]['back_sd']:.3f}, forward first "
+            f"{probes[seed]['forward_first_sd']:.3f} m/s",
+            flush=True,
+        )
+        plain = W.run_trials(model, tuning, {"plain": (None, W.W_REF_ORIG)})["plain"]
+        print(f"  plain command: {sum(r['success'] for r in plain)}/{trials}", flush=True)
+        for point in points:
+            arms = [("w1_0.3", base.model_copy(update=point)), ("w1_0", W.without_variance(base, point))]
+            arms += [(f"w1_{w:g}", W.with_variance(base.model_copy(update=point), w)) for w in weights]
+            for arm, control in arms:
+                runs = W.run_trials(model, tuning, {arm: (control, p["room"])})[arm]
+                ok = sum(r["success"] for r in runs)
+                table[arm].setdefault(json.dumps(point), []).append(ok)
+                ff = sum(r["forward_first"] for r in runs)
+                print(f"  {arm:6s} {json.dumps(point)}: {ok}/{trials} (forward first {ff})", flush=True)
+    choice = {}
+    for arm, rows in table.items():
+
+        def rank(k: str, rows: dict = rows) -> tuple:
+            v = json.loads(k)
+            return (sum(rows[k]), -v["horizon"], -v["n_epoch"], -v["gamma_max"])
+
+        best = max(rows, key=rank)
+        choice[arm] = {"settings": json.loads(best), "successes": sum(rows[best]), "of": trials * len(seeds)}
+    result = {
+        "seeds": seeds,
+        "trials_per_seed": trials,
+        "quick": quick,
+        "grid": GRID,
+        "weights": list(weights),
+        "successes": table,
+        "choice": choice,
+        "probe": probes,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "tuning.json", json.dumps(result, indent=2) + "\n")
+    print("successes over all tuning trials (setting: per seed -> total):")
+    for arm, rows in table.items():
+        for k, v in rows.items():
+            print(f"  {arm:6s} {k}: {v} -> {sum(v)}/{trials * len(seeds)}")
+    for arm, c in choice.items():
+        print(f"chosen for {arm}: {c['settings']} ({c['successes']}/{c['of']})")
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command line: `python -m dpmpb.experiments.tune_wheeled [-o DIR] [--seeds 100 101 102] [--trials 24]`."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-o", "--out", type=Path, default=Path("runs/tune_wheeled"), help="output folder (models reused)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[100, 101, 102], help="development experiment seeds")
+    ap.add_argument("--trials", type=int, default=24, help="tuning trials per seed and setting")
+    ap.add_argument("--quick", action="store_true", help="the quick run's sizes (a smoke test of this script)")
+    ap.add_argument("--train-only", action="store_true", help="train and keep the seeds' models, run no trials")
+    ap.add_argument("--weights", type=float, nargs="*", default=[], help="other variance weights to try (arms)")
+    ap.add_argument("--physics", type=int, metavar="N", help="print the fixed-command table over N env seeds, only")
+    ap.add_argument("--plans", action="store_true", help="print the objective's ranking of fixed plans (plan_table)")
+    a = ap.parse_args(argv)
+    if a.physics:
+        physics_table(a.physics)
+        return
+    reserved = sorted(set(a.seeds) & set(range(10)))
+    if reserved:
+        ap.error(f"--seeds {reserved}: experiment seeds 0-9 are kept for evaluation (docs/results.md)")
+    if a.plans:
+        table = plan_table(a.out, a.seeds, a.trials, a.quick)
+        a.out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(a.out / "plans.json", json.dumps(table, indent=2) + "\n")
+        return
+    if a.train_only:
+        for seed in a.seeds:
+            trained(a.out / f"seed-{seed}", seed, a.quick)
+        return
+    tune(a.out, a.seeds, a.trials, a.quick, tuple(a.weights))
+
+
+if __name__ == "__main__":
+    main()
