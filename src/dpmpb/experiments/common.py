@@ -11,7 +11,7 @@ import json
 import math
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -329,12 +329,15 @@ def collect_conditions(
     seed_offset: int = 0,
     reset_options: dict | None = None,
     policy: Callable[[int], Callable] | None = None,
+    encoders: Mapping[str, Any] | None = None,
 ) -> Dataset:
     """Random-motion episodes of every condition into `root` (default: the experiment's data folder).
 
     `policy(seed)` makes an episode's policy `(s, k) -> u` (an experiment's own motion); default the library's
-    `random_motion` of kind `motion` and step `step`. A folder inside the experiment's output is emptied before
-    the run first writes to it, so a second run into the same output starts from the same data as the first.
+    `random_motion` of kind `motion` and step `step`. `encoders`: a model's autoencoders, which fill the latents of
+    image signals as the episodes are read (`load_dataset`); without them those columns stay NaN (training data).
+    A folder inside the experiment's output is emptied before the run first writes to it, so a second run into the
+    same output starts from the same data as the first.
     """
     root = Path(root or exp.data)
     if root not in exp.collected:
@@ -351,7 +354,7 @@ def collect_conditions(
             return random_motion(config, motion, step, seed=base + i)
 
         collect(entry, config, cond, episodes, steps, root, factory, seed=base, reset_options=reset_options)
-    return load_dataset(root, config)
+    return load_dataset(root, config, encoders)
 
 
 SHUFFLES = 1000
@@ -468,13 +471,31 @@ def learn(
 
     exp.step(f"fitting the PB of the unseen {', '.join(unseen)} with W frozen")
     new = collect_conditions(
-        exp, entry, config, unseen, unseen_episodes, steps, exp.out / "unseen", seed_offset=50_000, **recording
+        exp,
+        entry,
+        config,
+        unseen,
+        unseen_episodes,
+        steps,
+        exp.out / "unseen",
+        seed_offset=50_000,
+        encoders=model.autoencoders,
+        **recording,
     )
     p_unseen = {c: fit_pb(model, new.subset([i for i, e in enumerate(new.episodes) if e.cls == c]))[0] for c in unseen}
 
     exp.step(f"online recognition of a new episode of every {what}")
     held = collect_conditions(
-        exp, entry, config, conditions, 1, online_steps, exp.out / "held_out", seed_offset=70_000, **recording
+        exp,
+        entry,
+        config,
+        conditions,
+        1,
+        online_steps,
+        exp.out / "held_out",
+        seed_offset=70_000,
+        encoders=model.autoencoders,
+        **recording,
     )
     figures, trajectories = online_recognition(exp, model, held)
     exp.record(**figures)
