@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import itertools
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -65,8 +64,10 @@ class Sizes:
     """Tuning trials per controlled material, on which the controller's settings are chosen."""
 
 
-FULL = Sizes(4, 400, 300, 150, 20, 200, 5, 125, 2)
-"""The paper's data (16 episodes of about 400 steps) and trials (5 of 25 s per material and method)."""
+FULL = Sizes(4, 400, 200, 100, 20, 200, 5, 125, 1)
+"""The paper's data (16 episodes of about 400 steps) and trials (5 of 25 s per material and method). 200 epochs
+(100 for structure selection): at tuning seed 100 with 200 + 200 the final loss was 0.005 and the validation loss
+0.035 against 1.60 for no change, and training took 14 minutes on the shared 2 cores."""
 QUICK = Sizes(2, 200, 150, 80, 8, 120, 3, 60, 1)
 
 CONTROLLED = ("hard-1", "soft-1")
@@ -79,13 +80,16 @@ SHUFFLES = 500
 
 # -- PB layout by hardness and thickness ---------------------------------------------------------------------
 def material_axes(pb: np.ndarray, labels: list[str], seed: int = 0) -> dict[str, Any]:
-    """R^2 of affine maps from the p_k `(K, P)` to hardness (soft 0, hard 1) and to thickness (log total, mm).
+    """R^2 of affine maps from the p_k `(K, P)` to hardness (soft 0, hard 1) and to thickness (sheets, 1 to 3).
+
+    Thickness is the paper's: the number of stacked sheets (at tuning seed 100, quick size, the log of the total
+    thickness in mm was tried first: it mixes the foams, a soft sheet being 8 mm and a hard one 5 mm).
 
     `shuffled_p95` and `shuffled_p`: the same R^2 with permuted material labels (a PB that ignored the material),
     its 95th percentile and the one-sided permutation p-value, per axis.
     """
     mats = [cloth.MATERIALS[c] for c in labels]
-    y = np.column_stack([[m.foam == "hard" for m in mats], [math.log(1e3 * m.thickness) for m in mats]]).astype(float)
+    y = np.column_stack([[m.foam == "hard" for m in mats], [m.sheets for m in mats]]).astype(float)
     a = np.column_stack([pb, np.ones(len(pb))])
 
     def r2(target: np.ndarray) -> np.ndarray:
@@ -155,6 +159,18 @@ class Setup:
     threshold: dict[str, float]
 
 
+def trial_setup(model: Model, config: Config, thresholds: dict[str, dict] | None = None) -> Setup:
+    """The trials' shared parts: each controlled material's target frame and its latent z_ref.
+
+    `thresholds`: a run's `target_threshold` figures (None: to be measured).
+    """
+    sl = config.slices()["z"]
+    frames = {c: cloth.target(c).frame for c in CONTROLLED}
+    z_ref = {c: np.asarray(model.autoencoders["z"].encode(frames[c][None])[0], float) for c in CONTROLLED}
+    threshold = {c: t["threshold"] for c, t in (thresholds or {}).items()}
+    return Setup(model, config, sl, np.asarray(model.normalizer.std[sl]), z_ref, frames, threshold)
+
+
 def trial(setup: Setup, cond: str, seed: int, steps: int, controller=None, p=None, policy=None) -> dict[str, Any]:
     """One trial in material `cond` from `reset(seed)`: the controller (PB `p`) or `policy` for `steps` steps.
 
@@ -211,10 +227,14 @@ def target_threshold(setup: Setup, cond: str, seed: int) -> dict[str, float]:
     return {"at_phase": at, "next_phase": near, "threshold": 0.5 * (at + near)}
 
 
-def controller_for(model: Model, gamma_max: float, w1: float) -> Controller:
-    """The configured cloth controller with another step size and weight w1 of the ||f|| term."""
+def controller_for(model: Model, gamma_max: float, w1: float, target_weight: float | None = None) -> Controller:
+    """The configured cloth controller with another step size and weight w1 of the ||f|| term.
+
+    `target_weight`: another weight of the masked target term (0 removes it: the mechanism test).
+    """
     cc = model.config.control
-    terms = [t.model_copy(update={"weight": w1}) if t.term == "minimize" else t for t in cc.objective]
+    weights = {"minimize": w1} | ({} if target_weight is None else {"target": target_weight})
+    terms = [t.model_copy(update={"weight": weights[t.term]}) if t.term in weights else t for t in cc.objective]
     return Controller(model, cc.model_copy(update={"gamma_max": gamma_max, "objective": terms}))
 
 
@@ -248,12 +268,8 @@ def mask_figures(rows: list[dict[str, Any]], period: int) -> dict[str, Any]:
 
 def control(exp: Experiment, model: Model, config: Config, size: Sizes) -> dict[str, Any]:
     """Tune the controller on tuning trials; Correct / Wrong PB and Random on the same evaluation trials."""
-    sl = config.slices()["z"]
-    scale = np.asarray(model.normalizer.std[sl])
-    ae = model.autoencoders["z"]
-    frames = {c: cloth.target(c).frame for c in CONTROLLED}
-    z_ref = {c: np.asarray(ae.encode(frames[c][None])[0], float) for c in CONTROLLED}
-    setup = Setup(model, config, sl, scale, z_ref, frames, {})
+    setup = trial_setup(model, config)
+    sl, scale = setup.z_cols, setup.scale
     threshold_seed = exp.seeds.tuning(1, offset=9000)[0]
     thresholds = {c: target_threshold(setup, c, threshold_seed) for c in CONTROLLED}
     setup.threshold.update({c: t["threshold"] for c, t in thresholds.items()})
@@ -276,7 +292,7 @@ def control(exp: Experiment, model: Model, config: Config, size: Sizes) -> dict[
     per: dict[str, dict[str, list]] = {m: {"min": [], "rate": [], "pixel_min": []} for m in METHODS}
     rows, traces = [], {}
     for cond in CONTROLLED:
-        rec = Recorder(controller, sl, z_ref[cond], scale)
+        rec = Recorder(controller, sl, setup.z_ref[cond], scale)
         runs: dict[str, list[dict]] = {m: [] for m in METHODS}
         for seed in evaluation:
             exp.step(f"control in {cond}, trial seed {seed}")
@@ -369,7 +385,7 @@ def run(exp: Experiment, size: Sizes | None = None) -> None:
     exp.text(
         f"PB by material: silhouette {fmt(r['pb_consistency']['silhouette'])}; R^2 of an affine map from p_k to "
         f"hardness {fmt(axes['r2']['hardness'])} (shuffled labels, 95th percentile "
-        f"{fmt(axes['shuffled_p95']['hardness'])}), to log thickness {fmt(axes['r2']['thickness'])} "
+        f"{fmt(axes['shuffled_p95']['hardness'])}), to thickness (sheets) {fmt(axes['r2']['thickness'])} "
         f"({fmt(axes['shuffled_p95']['thickness'])}). The unseen hard-2 (PB fitted with W frozen) at t = "
         f"{fmt(u2['t'], 2)} between hard-1 (0) and hard-3 (1), nearest to {u2['nearest']}. Online recognition: "
         f"{fmt(r['online_accuracy'])} of the held-out streams end nearest to their own material, after "
