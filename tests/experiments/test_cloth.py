@@ -32,7 +32,7 @@ def test_the_report_has_the_figures_and_the_config_that_ran(quick):
     report = (out / "report.md").read_text()
     for png in ("pb.png", "control.png"):
         assert (out / png).stat().st_size > 10_000 and png in report
-    assert "| min ||z_ref - z||: Correct / Wrong / Random |" in report and "0.082" in report
+    assert "| min distance to z_ref: Correct / Wrong / Random |" in report and "0.082" in report
     ran = load_config(out / "config.yaml")
     assert (ran.train.epochs, ran.train.select_epochs) == (experiment.QUICK.epochs, experiment.QUICK.select_epochs)
     assert ran.autoencoder.epochs == experiment.QUICK.ae_epochs and ran.train.keep == ["z"]

@@ -442,7 +442,7 @@ def run(exp: Experiment, size: Sizes | None = None) -> None:
             ("online recognition accuracy", fmt(r["online_accuracy"]), "p approaches the material's"),
             ("steps to recognise (mean)", fmt(r["online_steps_to_recognise_mean"], 0), "120"),
             (
-                "min ||z_ref - z||: Correct / Wrong / Random",
+                "min distance to z_ref: Correct / Wrong / Random",
                 " / ".join(fmt(means[m]["min"]) for m in METHODS),
                 "Correct < Wrong < Random",
             ),
@@ -503,7 +503,7 @@ def decide(exp: Experiment, model: Model) -> None:
     per = r["control_per_trial"]
     for ours, rival, a, b in PAIRS:
         for figure, better, what in (
-            ("min", "lower", "minimum ||z_ref - z||"),
+            ("min", "lower", "minimum distance to z_ref"),
             ("rate", "higher", "rate below the threshold"),
         ):
             test = paired_sign_test(per[ours][figure], per[rival][figure], better)
