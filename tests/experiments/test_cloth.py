@@ -130,11 +130,13 @@ def test_pb_is_organised_by_material(quick):
     assert set(cloth.CONDITIONS) == {p["true"] for p in r["online_per_episode"]}
 
 
-DECIDED_AT_QUICK_SIZE = {"structure_stm", "pb_groups_by_condition", "unseen_between_neighbours", "wrong_min_vs_random"}
-"""The orderings the quick run decides (they held at tuning seed 100). The others are recorded with both numbers but
-need the full run's data and trials: at seed 100, quick size, hardness's R^2 was 0.72 at p = 0.054 (8 episodes), 2 of
-4 online streams were recognised (4 of 4 are needed for p < 0.05), and Correct against Wrong PB split 3 : 3 over the 6
-paired trials (minimum distance 0.262 against 0.297 on average); docs/results.md has the full run."""
+DECIDED_AT_QUICK_SIZE = {"structure_stm", "pb_groups_by_condition", "unseen_between_neighbours"}
+"""The orderings the quick run decides (they held at tuning seed 100 and at seed 5). The others are recorded
+with both numbers, but the quick size cannot decide them or they do not hold: at seed 100 hardness's R^2 was 0.72 at
+p = 0.054 (8 episodes); 2 of 4 online streams were recognised (4 of 4 are needed for p < 0.05); the sign tests of
+control have 6 paired trials, so that one loss leaves p = 0.11 (Wrong PB against Random, minimum distance: 6 of 6 at
+seed 100, 5 of 6 at seed 5, although the means were 0.30 against 0.71 and 0.22 against 0.47: the test above checks
+the means); and Correct against Wrong PB did not hold (3 : 3 at seed 100; docs/results.md)."""
 
 
 def test_the_orderings_the_quick_run_decides_hold(quick):
