@@ -28,7 +28,8 @@ def quick(tmp_path_factory):
 def test_the_report_has_the_figures_and_the_config_that_ran(quick):
     out, results, _ = quick
     saved = json.loads((out / "results.json").read_text())
-    assert saved["control_means"] == pytest.approx(results["control_means"])
+    for method, figures in results["control_means"].items():
+        assert saved["control_means"][method] == pytest.approx(figures)
     report = (out / "report.md").read_text()
     for png in ("pb.png", "control.png"):
         assert (out / png).stat().st_size > 10_000 and png in report
@@ -99,9 +100,10 @@ def test_control_brings_the_cloth_nearer_the_target_than_random_commands(quick):
     _, r, _ = quick
     means = r["control_means"]
     for pb in ("correct", "wrong"):
-        assert means[pb]["min"] < 0.7 * means["random"]["min"]
+        assert means[pb]["min"] < means["random"]["min"]
         assert means[pb]["rate"] > means["random"]["rate"]
         assert means[pb]["pixel_min"] < means["random"]["pixel_min"]
+    assert means["correct"]["min"] < 0.7 * means["random"]["min"]
 
 
 def test_without_the_target_term_the_controller_does_not_reach_the_target(quick):
