@@ -133,7 +133,7 @@ def test_pb_is_organised_by_material(quick):
 
 
 DECIDED_AT_QUICK_SIZE = {"structure_stm", "pb_groups_by_condition", "unseen_between_neighbours"}
-"""The orderings the quick run decides (they held at tuning seed 100 and at seed 5). The others are recorded
+"""The orderings the quick run decides (they held at tuning seed 100 and at seeds 5, 6, 7). The others are recorded
 with both numbers, but the quick size cannot decide them or they do not hold: at seed 100 hardness's R^2 was 0.72 at
 p = 0.054 (8 episodes); 2 of 4 online streams were recognised (4 of 4 are needed for p < 0.05); the sign tests of
 control have 6 paired trials, so that one loss leaves p = 0.11 (Wrong PB against Random, minimum distance: 6 of 6 at
