@@ -135,6 +135,9 @@ class Experiment:
     """Dataset folders this run has written to (`collect_conditions` empties each before its first use)."""
     config_file: Path | None = None
     """A user's config replacing the task's shipped one (`config()`); None: `dpmpb/tasks/configs/<task>.yaml`."""
+    config_task: str | None = None
+    """The robot whose shipped config the experiment runs, where it is not named as the experiment (imitation runs
+    musclearm's); None: `task`."""
 
     def __post_init__(self) -> None:
         self.seeds = Seeds(self.seed)
@@ -154,9 +157,10 @@ class Experiment:
         (a run's size comes from the experiment, `--quick` or not). The config that runs, sizes included, is written
         to `out/config.yaml` and named in `results.json` ("config", "config_sizes").
         """
-        shipped = task_config(self.task)
+        robot = self.config_task or self.task
+        shipped = task_config(robot)
         if self.config_file is None:
-            config, source = shipped, f"dpmpb/tasks/configs/{self.task}.yaml"
+            config, source = shipped, f"dpmpb/tasks/configs/{robot}.yaml"
         else:
             config, source = load_config(self.config_file), str(self.config_file)
 
@@ -172,7 +176,7 @@ class Experiment:
                 if got != want:
                     raise ConfigError(
                         f"{source}: the {self.task} experiment's robot needs the {what} of "
-                        f"dpmpb/tasks/configs/{self.task}.yaml ({want}), got {got}; change the other sections "
+                        f"dpmpb/tasks/configs/{robot}.yaml ({want}), got {got}; change the other sections "
                         "(model, train, online, control, signal ranges) only"
                     )
         if sizes:
