@@ -74,8 +74,18 @@ class Sizes:
     """Steps of a trial (the paper's update used about 100 steps of data)."""
 
 
-FULL = Sizes(8, 120, 40, 15, 3, 3, 3)
-QUICK = Sizes(6, 40, 15, 5, 3, 3, 2)
+# Chosen at tuning experiment seeds 100 and 101 (`tune_imitation.py`): 12 demonstrations per style trained the CTM
+# whose imitation closed the lid from every style's PB at two test boxes (8 of 8), 8 per style 7 of 8.
+FULL = Sizes(12, 150, 40, 15, 3, 3, 3)
+QUICK = Sizes(6, 60, 20, 5, 3, 3, 2)
+
+TRAIN = {"lr": 0.002, "burn_loss": True, "inferable": "threshold"}
+"""Training settings of the experiment, chosen at tuning experiment seeds (`tune_imitation.py`). `burn_loss`: the
+style update's own rollout starts from a window's first row with a zero LSTM state, so the network is trained to
+predict from there too (without it, from every style's PB, the first commands from a zero state jumped by 21 mm and
+knocked the lid shut). `inferable: threshold` is the paper's rule (L_n < l_thre): the teacher's commands change
+smoothly, so their persistence loss is tiny (0.004 against an L_n of 0.08 at seed 100) and the persistence rule would
+drop them, and the imitation with them; both losses are reported."""
 
 W1_GRID = {f"w1 {w:g}": w for w in (-0.03, -0.1, -0.3)}
 """Weights of the style term tried on the tuning poses (the paper gives only w1 < 0); the shipped -0.1 among them."""
@@ -289,13 +299,14 @@ def run(exp: Experiment, size: Sizes | None = None) -> None:
     size = size or (QUICK if exp.quick else FULL)
     exp.config_task = CONFIG_TASK
     config = exp.config(
-        train={"epochs": size.epochs, "select_epochs": size.select_epochs},
+        train={"epochs": size.epochs, "select_epochs": size.select_epochs, **TRAIN},
         autoencoder={"epochs": size.ae_epochs},
     )
     exp.step(f"the teacher demonstrates {size.episodes} times in each of {len(musclearm.CONDITIONS)} styles")
     dataset, plans = demonstrate(exp, config, size)
     exp.step("training (structure selection, then the final network)")
     model = train_and_map(exp, dataset, config)
+    exp.record(persistence=model.report.get("persistence"))
     organised = style_organisation(exp, model, plans)
     demo_steps = {c: [p["duration"] for n, p in plans.items() if p["style"] == c] for c in musclearm.CONDITIONS}
     exp.record(pb_style_r2=organised, demo_duration_s={c: float(np.mean(v)) for c, v in demo_steps.items()})
@@ -369,7 +380,12 @@ def run(exp: Experiment, size: Sizes | None = None) -> None:
         f"centroid (1): {r['t_toward_fast_after']:.2f} with the style term, {r['t_toward_fast_plain']:.2f} without; "
         f"the least cosine between two poses' PB moves {r['direction_cosine_min']:.2f}."
     )
-    exp.text(network_text(r, "L_1..3 = 0.067, 0.050, 0.013, CTM", "0.017"))
+    exp.text(
+        network_text(r, "L_1..3 = 0.067, 0.050, 0.013, CTM", "0.017")
+        + " Persistence losses (predicting no change, the rule `inferable: persistence` compares with): "
+        + ", ".join(f"{k} {v:.3f}" for k, v in (r["persistence"] or {}).items())
+        + "; the paper's rule L_n < l_thre decided."
+    )
     exp.text(tuning_text(exp))
     exp.text(orderings_text(exp))
     exp.write(
