@@ -74,9 +74,11 @@ class Sizes:
     """Steps of a trial (the paper's update used about 100 steps of data)."""
 
 
-# Chosen at tuning experiment seeds 100 and 101 (`tune_imitation.py`): 12 demonstrations per style trained the CTM
-# whose imitation closed the lid from every style's PB at two test boxes (8 of 8), 8 per style 7 of 8.
-FULL = Sizes(12, 150, 40, 15, 3, 3, 3)
+# Developed at tuning experiment seeds 100-102 (`tune_imitation.py`). FULL: 40 demonstrations (the paper: 30) and what
+# a run of three seeds on the shared 2-core machine could train in the time there was (an autoencoder of 40 epochs
+# predicted better: validation loss 0.10 against 0.14 with 10, at seed 101). QUICK: at seed 100 it closed no lid before
+# the update and 6 of 9 after it.
+FULL = Sizes(10, 100, 30, 10, 3, 3, 2)
 QUICK = Sizes(6, 60, 20, 5, 3, 3, 2)
 
 TRAIN = {"lr": 0.002, "burn_loss": True, "inferable": "threshold"}
@@ -95,21 +97,41 @@ SHUFFLES = 1000
 
 
 # -- demonstrations ------------------------------------------------------------------------------------------
-def demonstrate(exp: Experiment, config: Config, size: Sizes) -> tuple[Any, dict[str, dict[str, float]]]:
-    """Record the teacher's demonstrations; (dataset, the plan of each episode by name: duration, swivel, style)."""
+def demonstrate(exp: Experiment, config: Config, size: Sizes) -> tuple[Any, dict[str, dict[str, Any]]]:
+    """Record the teacher's demonstrations; (dataset, the plan of each episode by name: duration, swivel, style, box).
+
+    Demonstration i of every style has its own box (`box_pose` of a data seed), each style's i-th at the same box:
+    the styles differ in the motion alone.
+    """
     teachers: dict[int, musclearm.Teacher] = {}
 
     def policy(seed: int) -> musclearm.Teacher:
         teachers[seed] = musclearm.Teacher(seed=seed)
         return teachers[seed]
 
-    dataset = collect_conditions(exp, ENTRY, config, musclearm.CONDITIONS, size.episodes, size.steps, policy=policy)
+    boxes = [box_pose(s) for s in exp.seeds.data(size.episodes, offset=90_000)]
+    for i, box in enumerate(boxes):
+        dataset = collect_conditions(
+            exp,
+            ENTRY,
+            config,
+            musclearm.CONDITIONS,
+            1,
+            size.steps,
+            policy=policy,
+            seed_offset=i,
+            reset_options={"box": box},
+        )
     plans = {}
     for j, cond in enumerate(musclearm.CONDITIONS):
-        base = exp.seeds.data(1, 1000 * j)[0]  # collect_conditions' seed of the condition's first episode
-        for i in range(size.episodes):
-            plan = teachers[base + i].plan
-            plans[f"{cond}/ep{i:03d}"] = {"duration": plan.duration, "swivel": plan.swivel, "style": cond}
+        for i, box in enumerate(boxes):
+            plan = teachers[exp.seeds.data(1, i + 1000 * j)[0]].plan  # collect_conditions' seed of the episode
+            plans[f"{cond}/ep{i:03d}"] = {
+                "duration": plan.duration,
+                "swivel": plan.swivel,
+                "style": cond,
+                "box": list(box),
+            }
     return dataset, plans
 
 
@@ -124,6 +146,8 @@ def r_squared(pb: np.ndarray, y: np.ndarray) -> float:
 def style_organisation(exp: Experiment, model: Model, plans: dict[str, dict[str, float]]) -> dict[str, Any]:
     """R^2 of a linear map from each trained episode's p_k to its duration and its elbow swivel, vs shuffled."""
     y = {k: np.array([plans[name][k] for name in model.episodes]) for k in ("duration", "swivel")}
+    for i, k in enumerate(("box_x", "box_y", "box_yaw")):  # what else PB may carry: where the box was
+        y[k] = np.array([plans[name]["box"][i] for name in model.episodes])
     rng = np.random.default_rng([exp.seed, SHUFFLES])
     out = {}
     for k, v in y.items():
@@ -138,10 +162,20 @@ def style_organisation(exp: Experiment, model: Model, plans: dict[str, dict[str,
 
 
 # -- trials ----------------------------------------------------------------------------------------------------
+BOX_SPREAD = 1.0
+"""Fraction of each of BOX_RANGE's sides, about its centre, that the boxes of the demonstrations and the trials
+are drawn in."""
+
+
 def box_pose(seed: int) -> tuple[float, float, float]:
-    """A box pose (x, y, yaw) drawn uniformly in BOX_RANGE from `seed`."""
+    """A box pose (x, y, yaw) drawn uniformly from `seed` in the middle `BOX_SPREAD` of BOX_RANGE."""
     rng = np.random.default_rng(seed)
-    return tuple(float(rng.uniform(*musclearm.BOX_RANGE[k])) for k in ("x", "y", "yaw"))
+    out = []
+    for k in ("x", "y", "yaw"):
+        lo, hi = musclearm.BOX_RANGE[k]
+        mid, half = 0.5 * (lo + hi), 0.5 * BOX_SPREAD * (hi - lo)
+        out.append(float(rng.uniform(mid - half, mid + half)))
+    return tuple(out)
 
 
 class HoldFirst:
@@ -359,7 +393,8 @@ def run(exp: Experiment, size: Sizes | None = None) -> None:
         f"Demonstrations: {size.episodes} per style, {len(musclearm.CONDITIONS)} styles, {size.steps} steps each; the "
         "teacher's mean duration per style: "
         + ", ".join(f"{c} {v:.1f} s" for c, v in r["demo_duration_s"].items())
-        + ". PB against the teacher's figures (R^2 of a linear map from p_k; shuffled episodes' 95th percentile): "
+        + ". PB against the teacher's figures and the box's pose (R^2 of a linear map from p_k; shuffled episodes' "
+        "95th percentile): "
         + "; ".join(f"{k} {v['r2']:.3f} ({v['shuffled_p95']:.3f})" for k, v in organised.items())
         + "."
     )
@@ -405,7 +440,11 @@ def run(exp: Experiment, size: Sizes | None = None) -> None:
                 "30 demonstrations, about 3000 steps, 3-D PB",
             ),
             *(
-                (f"PB -> {k}: R^2 (shuffled 95th pct.)", f"{fmt(v['r2'])} ({fmt(v['shuffled_p95'])})", "by style")
+                (
+                    f"PB -> {k}: R^2 (shuffled 95th pct.)",
+                    f"{fmt(v['r2'])} ({fmt(v['shuffled_p95'])})",
+                    "by style" if k in ("duration", "swivel") else "",
+                )
                 for k, v in organised.items()
             ),
             (
