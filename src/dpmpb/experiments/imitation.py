@@ -81,13 +81,15 @@ class Sizes:
 FULL = Sizes(10, 100, 30, 10, 3, 3, 2)
 QUICK = Sizes(6, 60, 20, 5, 3, 3, 2)
 
-TRAIN = {"lr": 0.002, "burn_loss": True, "inferable": "threshold"}
+TRAIN = {"lr": 0.002, "burn_loss": True, "inferable": "threshold", "keep": ["z", "f"]}
 """Training settings of the experiment, chosen at tuning experiment seeds (`tune_imitation.py`). `burn_loss`: the
 style update's own rollout starts from a window's first row with a zero LSTM state, so the network is trained to
 predict from there too (without it, from every style's PB, the first commands from a zero state jumped by 21 mm and
 knocked the lid shut). `inferable: threshold` is the paper's rule (L_n < l_thre): the teacher's commands change
 smoothly, so their persistence loss is tiny (0.004 against an L_n of 0.08 at seed 100) and the persistence rule would
-drop them, and the imitation with them; both losses are reported."""
+drop them, and the imitation with them; both losses are reported. `keep`: the style update's loss is the prediction
+error of s = (z, f) plus the style term, so both stay outputs (decided before training, as the paper's L_n of both
+were low; at experiment seed 6 a 30-epoch selection run measured 0.33 and 0.35 and would have kept neither)."""
 
 W1_GRID = {f"w1 {w:g}": w for w in (-0.03, -0.1, -0.3)}
 """Weights of the style term tried on the tuning poses (the paper gives only w1 < 0); the shipped -0.1 among them."""
