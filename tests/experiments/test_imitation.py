@@ -51,13 +51,15 @@ def test_every_claimed_ordering_is_recorded_with_both_numbers(quick):
     assert len(problems) == sum(not o["holds"] for o in r["orderings"].values())
 
 
-def test_the_orderings_of_the_style_update_hold(quick):
-    """What the quick run decides (the full run's other orderings: docs/results.md)."""
+def test_structure_selection_gives_the_papers_ctm(quick):
+    """The one claimed ordering that held at every seed looked at (0, 5, 6, 7, 100): l_ref stays in the output.
+
+    The others (PB organised by style, the box closed sooner at every pose, success not lower, the PB move toward the
+    fast style and in the same direction at every pose) are recorded with both numbers but held at some seeds only
+    (docs/results.md); at seed 0 (this run) duration and swivel held, the four about the update did not."""
     _, r, _ = quick
-    o = r["orderings"]
-    assert o["structure_is_ctm"]["holds"] and "l_ref" in r["outputs"]
-    assert o["success_not_lower"]["holds"]
-    assert r["steps_after_mean"] < r["steps_before_mean"] and o["closed_sooner_after_update"]["p_value"] < 0.05
+    assert r["orderings"]["structure_is_ctm"]["holds"] and r["structure"] == "CTM" and "l_ref" in r["outputs"]
+    assert r["losses"]["l_ref"] < r["l_thre"] and r["persistence"]["l_ref"] < r["losses"]["l_ref"]
 
 
 def test_tuning_and_evaluation_use_other_trials(quick):

@@ -76,8 +76,9 @@ class Sizes:
 
 # Developed at tuning experiment seeds 100-102 (`tune_imitation.py`). FULL: 40 demonstrations (the paper: 30) and what
 # a run of three seeds on the shared 2-core machine could train in the time there was (an autoencoder of 40 epochs
-# predicted better: validation loss 0.10 against 0.14 with 10, at seed 101). QUICK: at seed 100 it closed no lid before
-# the update and 6 of 9 after it.
+# predicted better: validation loss 0.10 against 0.14 with 10, at seed 101). QUICK: at seed 100 (an earlier version
+# whose demonstrations each drew their own box) it closed no lid before the update and 6 of 9 after it, 0 of 9 after
+# the update with w1 = 0.
 FULL = Sizes(10, 100, 30, 10, 3, 3, 2)
 QUICK = Sizes(6, 60, 20, 5, 3, 3, 2)
 
