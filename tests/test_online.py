@@ -141,25 +141,33 @@ def with_online_objective(model, terms):
     return dataclasses.replace(model, config=model.config.model_copy(update={"online": online}))
 
 
-def test_the_configured_motion_style_term_moves_pb_toward_the_fast_style(style_model):
+@pytest.fixture(scope="module")
+def style_updates(style_model):
+    """{w1: p after streaming a new episode of the slow style with the configured style term of weight w1}."""
+    stream = synthetic.rollout(1.0, 120, np.random.default_rng(9), policy=styled(GAINS["slow"]))
+    out = {}
+    for w1 in (0.0, -0.3):
+        model = with_online_objective(style_model, [{"term": "smooth", "signal": "tau", "weight": w1, "start": 1}])
+        updater = OnlinePBUpdater(model)
+        list(updater.stream(stream))
+        out[w1] = np.asarray(updater.p)
+    plain = OnlinePBUpdater(style_model)  # no term at all
+    list(plain.stream(stream))
+    out[None] = np.asarray(plain.p)
+    return out
+
+
+def test_the_configured_motion_style_term_moves_pb_toward_the_fast_style(style_model, style_updates):
     """The paper's motion-style update from the config: online.objective = a `smooth` term on the command with w1 < 0
     (maximise the change of the predicted commands, `start: 1`). Streaming the slow style, p stays near the slow
     class with w1 = 0 and goes toward the fast one with w1 < 0. (If online.objective were ignored, both would stay.)"""
     assert style_model.structure == "CTM"
     slow, fast = style_model.class_pb("slow"), style_model.class_pb("fast")
-    stream = synthetic.rollout(1.0, 120, np.random.default_rng(9), policy=styled(GAINS["slow"]))
-    where = {}
-    for w1 in (0.0, -0.3):
-        model = with_online_objective(style_model, [{"term": "smooth", "signal": "tau", "weight": w1, "start": 1}])
-        updater = OnlinePBUpdater(model)
-        list(updater.stream(stream))
-        where[w1] = pbspace.between(np.asarray(updater.p), slow, fast)
+    where = {w1: pbspace.between(p, slow, fast) for w1, p in style_updates.items()}
     print("slow -> fast:", where)  # measured 0.12 and 0.87
     assert where[0.0] < 0.35
     assert where[-0.3] > 0.6 and where[-0.3] > where[0.0] + 0.4
-    plain = OnlinePBUpdater(style_model)  # no term at all: the same as w1 = 0
-    list(plain.stream(stream))
-    assert pbspace.between(np.asarray(plain.p), slow, fast) == pytest.approx(where[0.0], abs=1e-5)
+    assert where[None] == pytest.approx(where[0.0], abs=1e-5)  # no term at all: the same as w1 = 0
 
 
 def steps_to_travel(model, p, seed, distance=2.0, steps=120):
@@ -176,19 +184,13 @@ def steps_to_travel(model, p, seed, distance=2.0, steps=120):
     return int(np.argmax(path > distance)) + 1 if (path > distance).any() else steps + 1
 
 
-def test_after_the_style_update_the_rolled_out_policy_reaches_its_goal_sooner(style_model):
+def test_after_the_style_update_the_rolled_out_policy_reaches_its_goal_sooner(style_model, style_updates):
     """The style update's purpose: the CTM rolled out with the updated PB drives the plant faster. Goal: the point
     mass has travelled 2.0 along q (the true fast law gets there in 35-65 steps from these starts, the slow one in
     48-80 or not within 120). With w1 = -0.3 every one of eight starts gets there sooner than with the slow style's
     PB; with w1 = 0 the PB stays by the slow style's and so do the steps."""
     slow = style_model.class_pb("slow")
-    stream = synthetic.rollout(1.0, 120, np.random.default_rng(9), policy=styled(GAINS["slow"]))
-    p = {}
-    for w1 in (0.0, -0.3):
-        model = with_online_objective(style_model, [{"term": "smooth", "signal": "tau", "weight": w1, "start": 1}])
-        updater = OnlinePBUpdater(model)
-        list(updater.stream(stream))
-        p[w1] = np.asarray(updater.p)
+    p = {w1: style_updates[w1] for w1 in (0.0, -0.3)}
     steps = {
         k: np.array([steps_to_travel(style_model, v, s) for s in range(8)]) for k, v in (("before", slow), *p.items())
     }
