@@ -6,10 +6,11 @@ from every style's PB centroid, at two test boxes, does the lid close, and after
 the demonstrations at `--seed`, trains each candidate on them (one autoencoder for all, trained by the first) and
 prints per candidate: the validation loss against predicting no change, R^2 of a linear map from p_k to the style's
 speed and elbow (labels), and the steps until the lid closed from each style's PB (None: not closed). What was seen
-when the choice was made (seed 101, 12 demonstrations per style): the shipped settings closed 8 of 8; without
-`burn_loss` 7 of 8 (lr 0.002) or 0 of 8 (lr 0.003, 300 epochs); `n_burn: 0` 8 of 8 but after 8-29 steps, faster
-than any demonstration. No candidate's PB was organised by speed (R^2 0.01-0.19 against about 0.2 for shuffled
-labels).
+when the choice was made (prototype runs of the same steps, not this script as a whole): at seed 101 with 12
+demonstrations per style, the shipped settings closed 8 of 8; without `burn_loss` 7 of 8; `n_burn: 0` 8 of 8 but
+after 8-29 steps, faster than any demonstration; `pb_lr: 0.05` 3 of 8; at seed 100 with 8 per style, lr 0.003 and
+300 epochs without `burn_loss` 0 of 8. PB was organised by speed in one of them only (the last: R^2 0.47 against 0.30
+for shuffled labels; the others 0.01-0.19 against about 0.2), and by the box's pose in all (R^2 of its x 0.77-0.89).
 """
 
 from __future__ import annotations
