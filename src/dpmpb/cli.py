@@ -928,7 +928,7 @@ def _run_seeds(task: str, output: Path, quick: bool, seeds: list[int], as_json: 
 
 @app.command()
 def experiment(
-    task: Annotated[str, typer.Argument(help="hand, wheeled or balance.")],
+    task: Annotated[str, typer.Argument(help="hand, wheeled, balance or arm.")],
     output: Annotated[Path | None, typer.Option("-o", "--output", help="Folder (default: runs/<task>).")] = None,
     quick: Annotated[bool, typer.Option(help="The small version (what CI runs).")] = False,
     seed: Annotated[int, typer.Option(help="Experiment seed: every seed of the run derives from it.")] = 0,

@@ -25,7 +25,7 @@ from dpmpb.experiments.common import Experiment
 from dpmpb.fileio import atomic_write_text
 from dpmpb.progress import Reporter
 
-EXPERIMENTS = ("hand", "wheeled", "balance")
+EXPERIMENTS = ("hand", "wheeled", "balance", "arm")
 
 
 def _module(task: str):

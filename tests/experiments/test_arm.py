@@ -1,0 +1,106 @@
+"""The quick arm experiment end to end: its report, and the orderings of the paper it reproduces (or not)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dpmpb.config import load_config
+from dpmpb.experiments import arm, run_experiment
+from dpmpb.experiments.common import Experiment, Seeds, paired_sign_test
+from dpmpb.modelfile import load_model
+from dpmpb.tasks import arm as arm_env
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("arm")
+    results, problems = run_experiment("arm", out, quick=True)
+    return out, results, problems
+
+
+def test_the_report_has_the_figures_and_the_config_that_ran(quick):
+    out, results, _ = quick
+    saved = json.loads((out / "results.json").read_text())
+    assert saved["grasping"]["counts"] == results["grasping"]["counts"]
+    report = (out / "report.md").read_text()
+    for png in ("pb.png", "ae.png"):
+        assert (out / png).stat().st_size > 10_000
+    assert "pb.png" in report and "| Correct PB: succeeded / rotated / failed |" in report and "0.013" in report
+    ran = load_config(out / "config.yaml")
+    assert (ran.train.epochs, ran.autoencoder.epochs) == (arm.QUICK.epochs, arm.QUICK.ae_epochs)
+
+
+def test_every_claimed_ordering_is_recorded_with_both_numbers(quick):
+    _, r, problems = quick
+    expected = {
+        "structure_ctm",
+        "pb_groups_by_condition",
+        "pb_along_camera",
+        "pb_along_joints",
+        "online_recognition",
+        "correct_beats_wrong",
+        "correct_beats_rigid",
+    }
+    assert set(r["orderings"]) == expected
+    for o in r["orderings"].values():
+        assert isinstance(o["holds"], bool) and o["test"] and o["ours"] is not None
+    assert r["orderings"]["correct_beats_rigid"]["baseline"] == r["grasping"]["counts"]["rigid"]["succeeded"]
+    assert len(problems) == sum(not o["holds"] for o in r["orderings"].values())
+
+
+def test_the_grasping_trials_are_evaluation_trials_shared_by_every_method(quick):
+    _, r, _ = quick
+    used = r["seeds"]["grasping trials"]
+    assert used["role"] == "evaluation" and {Seeds.role(s) for s in used["seeds"]} == {"evaluation"}
+    trials = r["grasping"]["trials"]
+    spots = [(t["object"], t["seed"]) for t in trials["correct"]]
+    assert len(spots) == len(arm_env.OBJECTS) * arm.QUICK.positions == len(set(spots))
+    for m in arm.METHODS:
+        assert [(t["object"], t["seed"]) for t in trials[m]] == spots
+        c = r["grasping"]["counts"][m]
+        assert c["succeeded"] + c["rotated"] + c["failed"] == c["n"] == len(spots)
+
+
+def test_structure_selection_gives_the_papers_ctm(quick):
+    _, r, _ = quick
+    assert r["structure"] == "CTM" and set(r["outputs"]) == {"z", "theta_ref"}
+    assert r["losses"]["theta_ref"] < r["l_thre"] and r["losses"]["z"] < r["l_thre"]
+
+
+def test_pb_is_organised_along_the_camera_and_joint_axes(quick):
+    _, r, _ = quick
+    axes = r["pb_axes"]
+    for axis in arm.AXES:
+        assert axes["in_sample"][axis] > 0.5 > axes["shuffled_p95"][axis]
+    assert r["online_accuracy"] >= 0.5
+    recognised = {e["true"]: e["recognised"] for e in r["online_per_episode"]}
+    assert set(recognised) == set(arm_env.CONDITIONS)
+
+
+def test_visual_feedback_grasps_with_the_correct_pb(quick):
+    _, r, problems = quick
+    g = r["grasping"]["counts"]
+    # The data's own commands grasp almost always; the rigid model of the arm and camera rarely.
+    assert g["collection_commands"]["succeeded"] + g["collection_commands"]["rotated"] >= 0.9 * g["rigid"]["n"]
+    assert g["rigid"]["succeeded"] <= 0.3 * g["rigid"]["n"]
+    assert g["correct"]["succeeded"] > g["wrong"]["succeeded"] and g["correct"]["succeeded"] > g["rigid"]["succeeded"]
+    # With the Correct PB the network's grasp command is nearer the one that placed the object than with the Wrong.
+    assert g["correct"]["grasp_command_error_deg"] < g["wrong"]["grasp_command_error_deg"]
+    assert problems == [] and r["orderings_hold"] is True
+
+
+def test_without_pb_the_correct_and_wrong_pb_grasp_alike(quick, tmp_path):
+    """The claimed mechanism removed: a network that does not see p gives the Correct and the Wrong PB the same
+    commands, so the same outcomes on the same spots and no ordering between them."""
+    out, _, _ = quick
+    model = arm.without_pb(load_model(out / "model.safetensors"))
+    exp = Experiment("arm", tmp_path, quick=True)
+    spots = arm.grasp_positions(exp, arm.Sizes(*[1] * 7))[:: len(arm_env.OBJECTS) // 2][:2]
+    p_correct, p_wrong = model.class_pb(arm.TRUE_CONDITION), model.class_pb(arm.WRONG_CONDITION)
+    assert np.linalg.norm(p_correct - p_wrong) > 0.1
+    correct = [arm.dpmpb_trial(model, p_correct, obj, seed) for obj, seed in spots]
+    wrong = [arm.dpmpb_trial(model, p_wrong, obj, seed) for obj, seed in spots]
+    assert correct == wrong
+    test = paired_sign_test(arm.successes(correct), arm.successes(wrong), "higher")
+    assert test["wins"] == test["losses"] == 0 and test["p_value"] == 1.0
