@@ -41,11 +41,15 @@ def test_every_claimed_ordering_is_recorded_with_both_numbers(quick):
         "online_recognition",
         "correct_beats_wrong",
         "correct_beats_rigid",
+        "correct_beats_wrong_succeeded",
+        "correct_beats_rigid_succeeded",
     }
     assert set(r["orderings"]) == expected
     for o in r["orderings"].values():
         assert isinstance(o["holds"], bool) and o["test"] and o["ours"] is not None
-    assert r["orderings"]["correct_beats_rigid"]["baseline"] == r["grasping"]["counts"]["rigid"]["succeeded"]
+    rigid = r["grasping"]["counts"]["rigid"]
+    assert r["orderings"]["correct_beats_rigid"]["baseline"] == rigid["succeeded"] + rigid["rotated"]
+    assert r["orderings"]["correct_beats_rigid_succeeded"]["baseline"] == rigid["succeeded"]
     assert len(problems) == sum(not o["holds"] for o in r["orderings"].values())
 
 
@@ -84,7 +88,8 @@ def test_visual_feedback_grasps_with_the_correct_pb(quick):
     # The data's own commands grasp almost always; the rigid model of the arm and camera rarely.
     assert g["collection_commands"]["succeeded"] + g["collection_commands"]["rotated"] >= 0.9 * g["rigid"]["n"]
     assert g["rigid"]["succeeded"] <= 0.3 * g["rigid"]["n"]
-    assert g["correct"]["succeeded"] > g["wrong"]["succeeded"] and g["correct"]["succeeded"] > g["rigid"]["succeeded"]
+    held = {m: g[m]["succeeded"] + g[m]["rotated"] for m in arm.METHODS}
+    assert held["correct"] > held["wrong"] and held["correct"] > held["rigid"]
     # With the Correct PB the network's grasp command is nearer the one that placed the object than with the Wrong.
     assert g["correct"]["grasp_command_error_deg"] < g["wrong"]["grasp_command_error_deg"]
     assert problems == [] and r["orderings_hold"] is True

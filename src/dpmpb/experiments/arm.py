@@ -78,8 +78,15 @@ class Sizes:
 
 
 FULL = Sizes(20, 300, 100, 20, 2, 3, 5)
-QUICK = Sizes(10, 200, 60, 15, 1, 3, 5)
+QUICK = Sizes(10, 150, 60, 10, 1, 3, 5)
 
+TRAIN = {"n_burn": 0, "inferable": "threshold"}
+"""Train settings of the experiment beside the shipped config's (chosen at tuning experiment seed 100 by
+`tune_arm`, on tuning grasps; see there for the figures). n_burn 0: every window starts from a zero LSTM state, as a
+grasping trial does, so the network must read where to reach from the frame and p, and p comes to carry the
+condition. `inferable: threshold`: the paper's structure-selection rule (L_n < L_thre); the library's default also
+asks L_n < 0.5 x persistence, which a ramp of joint targets, predictable from the frame, can miss (L_n 0.07 against
+a persistence loss of 0.12 at seed 100)."""
 TRIAL_STEPS = arm.EPISODE_STEPS + 1
 """A recorded trial: one step at home with the gripper open, then the env's reach-grasp-return trial."""
 HOME_OPEN = np.append(arm.HOME, 0.0)
@@ -151,13 +158,15 @@ def encoded(dataset: Dataset, model: Model) -> Dataset:
 
 
 # -- visual-feedback grasping ----------------------------------------------------------------------------------------
-def grasp_positions(exp: Experiment, size: Sizes) -> list[tuple[str, int]]:
-    """(object, evaluation seed) of every grasping trial: `positions` spots per object, the same for every method.
+def grasp_positions(exp: Experiment, size: Sizes, role: str = "evaluation") -> list[tuple[str, int]]:
+    """(object, seed) of every grasping trial: `positions` spots per object, the same for every method.
 
     The seed's reset has the robot (in the true condition) put the object down at a spot of the data's range.
+    `role`: `evaluation` (the experiment's figures) or `tuning` (`tune_arm`).
     """
-    seeds = exp.seeds.evaluation(len(arm.OBJECTS) * size.positions)
-    exp.seeds_used("grasping trials", "evaluation", seeds)
+    n = len(arm.OBJECTS) * size.positions
+    seeds = exp.seeds.evaluation(n) if role == "evaluation" else exp.seeds.tuning(n)
+    exp.seeds_used("grasping trials", role, seeds)
     return [(obj, seeds[i * size.positions + j]) for i, obj in enumerate(arm.OBJECTS) for j in range(size.positions)]
 
 
@@ -217,9 +226,9 @@ def _outcome(info: dict, u: np.ndarray, plan: np.ndarray) -> dict:
 METHODS = ("correct", "wrong", "rigid", "collection_commands")
 
 
-def grasping(exp: Experiment, model: Model, size: Sizes) -> dict:
+def grasping(exp: Experiment, model: Model, size: Sizes, role: str = "evaluation") -> dict:
     """Every method on the same spots; per trial outcomes and per method counts (`grasping` in the results)."""
-    spots = grasp_positions(exp, size)
+    spots = grasp_positions(exp, size, role)
     p = {"correct": model.class_pb(TRUE_CONDITION), "wrong": model.class_pb(WRONG_CONDITION)}
     trials: dict[str, list[dict]] = {m: [] for m in METHODS}
     frames: dict[str, np.ndarray] = {}
@@ -259,9 +268,16 @@ def counts(trials: list[dict]) -> dict:
     }
 
 
-def successes(trials: list[dict]) -> list[float]:
-    """1 for a succeeded trial, else 0 (the paper's orderings are on successes)."""
-    return [float(t["outcome"] == "succeeded") for t in trials]
+GRASPED = ("succeeded", "rotated")
+"""Outcomes in which the object was grasped: the paper's "Rotated" also "succeeded in grasping the object" (its
+Correct PB: "all grasps Succeeded or Rotated"; its Wrong PB: "the probability of failure increases")."""
+MEASURES = {"grasped": GRASPED, "succeeded": ("succeeded",)}
+"""The two measures every grasping ordering is decided on: grasped (not failed) and succeeded alone (not rotated)."""
+
+
+def successes(trials: list[dict], measure: str = "grasped") -> list[float]:
+    """1 for a trial whose outcome counts under `measure` (`MEASURES`), else 0."""
+    return [float(t["outcome"] in MEASURES[measure]) for t in trials]
 
 
 def without_pb(model: Model) -> Model:
@@ -276,11 +292,16 @@ def without_pb(model: Model) -> Model:
 
 
 # -- the experiment --------------------------------------------------------------------------------------------------
-def run(exp: Experiment, size: Sizes | None = None) -> None:
-    """The whole experiment; figures into `exp.results`, the report into `exp.out` (`size`: default QUICK/FULL)."""
+def run(exp: Experiment, size: Sizes | None = None, train: dict | None = None, role: str = "evaluation") -> None:
+    """The whole experiment; figures into `exp.results`, the report into `exp.out`.
+
+    `size`: default QUICK or FULL; `train`: train settings instead of `TRAIN`'s (`tune_arm`); `role`: the grasping
+    trials' seeds (`evaluation`, or `tuning` for `tune_arm`).
+    """
     size = size or (QUICK if exp.quick else FULL)
     config = exp.config(
-        train={"epochs": size.epochs, "select_epochs": size.select_epochs}, autoencoder={"epochs": size.ae_epochs}
+        train={**TRAIN, **(train or {}), "epochs": size.epochs, "select_epochs": size.select_epochs},
+        autoencoder={"epochs": size.ae_epochs},
     )
     conditions = arm.CONDITIONS
     exp.step(f"collecting {size.episodes} trials of {TRIAL_STEPS} steps in each of {len(conditions)} conditions")
@@ -344,7 +365,7 @@ def run(exp: Experiment, size: Sizes | None = None) -> None:
     )
 
     exp.step(f"visual-feedback grasping in {TRUE_CONDITION}: {len(arm.OBJECTS)} objects x {size.positions} spots")
-    exp.record(grasping=grasping(exp, model, size))
+    exp.record(grasping=grasping(exp, model, size, role))
     classes, cents = model.centroids()
     d = np.linalg.norm(cents - model.class_pb(TRUE_CONDITION), axis=1)
     exp.record(pb_distance_from_true={c: float(v) for c, v in zip(classes, d, strict=True)})
@@ -377,20 +398,24 @@ def decide(exp: Experiment, model: Model) -> None:
             p,
         )
     recognition(exp, r, len(model.classes))
-    trials, c = r["grasping"]["trials"], r["grasping"]["counts"]
-    ours = successes(trials["correct"])
-    for rival, label in (("wrong", f"the Wrong PB ({WRONG_CONDITION})"), ("rigid", "the rigid baseline")):
-        test = paired_sign_test(ours, successes(trials[rival]), "higher")
-        exp.ordering(
-            f"correct_beats_{rival}",
-            f"visual feedback with the Correct PB ({TRUE_CONDITION}) grasps more objects than {label}",
-            test["p_value"] < 0.05 and c["correct"]["succeeded"] > c[rival]["succeeded"],
-            c["correct"]["succeeded"],
-            c[rival]["succeeded"],
-            f"one-sided sign test on {len(ours)} paired evaluation trials (the same spots; {test['wins']} won, "
-            f"{test['losses']} lost) and more successes",
-            test["p_value"],
-        )
+    trials = r["grasping"]["trials"]
+    for measure, outcomes in MEASURES.items():
+        ours = successes(trials["correct"], measure)
+        suffix = "" if measure == "grasped" else "_succeeded"
+        for rival, label in (("wrong", f"the Wrong PB ({WRONG_CONDITION})"), ("rigid", "the rigid baseline")):
+            theirs = successes(trials[rival], measure)
+            test = paired_sign_test(ours, theirs, "higher")
+            exp.ordering(
+                f"correct_beats_{rival}{suffix}",
+                f"visual feedback with the Correct PB ({TRUE_CONDITION}) has more trials {' or '.join(outcomes)} "
+                f"than {label}",
+                test["p_value"] < 0.05 and sum(ours) > sum(theirs),
+                sum(ours),
+                sum(theirs),
+                f"one-sided sign test on {len(ours)} paired evaluation trials (the same spots; {test['wins']} won, "
+                f"{test['losses']} lost)",
+                test["p_value"],
+            )
 
 
 def report(exp: Experiment, model: Model, size: Sizes) -> None:
@@ -502,12 +527,13 @@ def report(exp: Experiment, model: Model, size: Sizes) -> None:
 def pooled(per_seed: list[dict]) -> dict[str, dict]:
     """The grasping orderings decided on the trials of every seed together."""
     return {
-        f"correct_beats_{rival}": pooled_sign_test(
-            f"the Correct PB grasps more objects than {label}",
-            [successes(r["grasping"]["trials"]["correct"]) for r in per_seed],
-            [successes(r["grasping"]["trials"][rival]) for r in per_seed],
+        f"correct_beats_{rival}{'' if measure == 'grasped' else '_succeeded'}": pooled_sign_test(
+            f"the Correct PB has more trials {' or '.join(outcomes)} than {label}",
+            [successes(r["grasping"]["trials"]["correct"], measure) for r in per_seed],
+            [successes(r["grasping"]["trials"][rival], measure) for r in per_seed],
             "higher",
         )
+        for measure, outcomes in MEASURES.items()
         for rival, label in (("wrong", f"the Wrong PB ({WRONG_CONDITION})"), ("rigid", "the rigid baseline"))
     }
 
