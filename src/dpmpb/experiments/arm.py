@@ -21,7 +21,8 @@ The paper's "Visual Feedback of Low-Rigidity Robot Considering Temporal Body Cha
    tune). Outcomes as the paper counts them: succeeded / rotated / failed (`info["outcome"]`). The data-collection
    commands that put the object there (`info["plan"]`) are run too, as the ceiling a perfect model could reach.
 
-Nothing is tuned at run time: the sizes were chosen at tuning experiment seeds (>= 100) and are fixed below.
+Nothing is tuned at run time: the sizes and the train settings `TRAIN` were chosen at tuning experiment seeds (>= 100,
+`tune_arm` has the figures) and are fixed below.
 """
 
 from __future__ import annotations
@@ -425,7 +426,8 @@ def report(exp: Experiment, model: Model, size: Sizes) -> None:
     exp.text(
         network_text(r, "L_1 = 0.088 (z), L_2 = 0.022 (theta_ref), CTM", "0.013")
         + f" Data: {size.episodes} trials of {TRIAL_STEPS} steps in each of the six conditions, the robot putting "
-        "the object down and reaching for it with the same joint commands (no person)."
+        "the object down and reaching for it with the same joint commands (no person). Train settings beside the "
+        f"config's: {TRAIN} (`arm.TRAIN`, chosen at tuning experiment seed 100, `tune_arm`)."
     )
     exp.text(
         "PB along the condition axes: R^2 of an affine map from p_k to (camera shift, joint offset) = "
