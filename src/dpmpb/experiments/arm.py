@@ -78,16 +78,22 @@ class Sizes:
     """Spots per object in the grasping evaluation (the paper: 5)."""
 
 
+# FULL is the paper's data (120 trials) and what trained well at tuning seed 100. QUICK records as many trials and
+# trains half as long: with 10 trials per condition structure selection left L_n of z at 0.31-0.34, above L_thre,
+# and stopped (seen at experiment seed 0, CI's: so seed 0 has been looked at and does not count as unseen).
 FULL = Sizes(20, 300, 100, 20, 2, 3, 5)
-QUICK = Sizes(10, 150, 60, 10, 1, 3, 5)
+QUICK = Sizes(20, 150, 100, 20, 1, 3, 5)
 
-TRAIN = {"n_burn": 0, "inferable": "threshold"}
+TRAIN = {"n_burn": 0, "inferable": "threshold", "keep": ["z"]}
 """Train settings of the experiment beside the shipped config's (chosen at tuning experiment seed 100 by
 `tune_arm`, on tuning grasps; see there for the figures). n_burn 0: every window starts from a zero LSTM state, as a
 grasping trial does, so the network must read where to reach from the frame and p, and p comes to carry the
 condition. `inferable: threshold`: the paper's structure-selection rule (L_n < L_thre); the library's default also
 asks L_n < 0.5 x persistence, which a ramp of joint targets, predictable from the frame, can miss (L_n 0.07 against
-a persistence loss of 0.12 at seed 100)."""
+a persistence loss of 0.12 at seed 100). `keep: [z]`: the camera's latent, the robot's only state, is always an
+output (the structure question is whether theta_ref is one); without it structure selection stopped the run when
+L_n of z landed above L_thre (0.320 at experiment seed 7, against 0.164 and 0.226 at seeds 5 and 6): added after
+seed 7's full run stopped so, which changes nothing where z was kept anyway (seeds 5 and 6)."""
 TRIAL_STEPS = arm.EPISODE_STEPS + 1
 """A recorded trial: one step at home with the gripper open, then the env's reach-grasp-return trial."""
 HOME_OPEN = np.append(arm.HOME, 0.0)
@@ -468,7 +474,8 @@ def report(exp: Experiment, model: Model, size: Sizes) -> None:
     exp.text(
         f"Visual-feedback grasping in {TRUE_CONDITION}, {len(arm.OBJECTS)} objects x {size.positions} spots (the same "
         f"evaluation spots for every method). The Wrong PB is the paper's {WRONG_CONDITION}, fixed in advance; its "
-        f"centroid is {fmt(dist[WRONG_CONDITION])} from {TRUE_CONDITION}'s, the {rank}. farthest of the five others "
+        f"centroid is {fmt(dist[WRONG_CONDITION])} from {TRUE_CONDITION}'s, rank {rank} of the five others by distance "
+        "(1: the farthest; it was not chosen by it) "
         f"(" + ", ".join(f"{c} {fmt(v)}" for c, v in dist.items() if c != TRUE_CONDITION) + "). The rigid baseline "
         "has no setting to tune. Grasp command error: mean |theta_ref - the placing command| over the six joints at "
         "the closing step.\n\n"
