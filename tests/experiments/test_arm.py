@@ -127,6 +127,8 @@ def test_without_pb_the_correct_and_wrong_pb_grasp_alike(quick, tmp_path):
     assert np.linalg.norm(p_correct - p_wrong) > 0.1
     correct = [arm.dpmpb_trial(model, p_correct, obj, seed) for obj, seed in spots]
     wrong = [arm.dpmpb_trial(model, p_wrong, obj, seed) for obj, seed in spots]
+    for a, b in zip(correct, wrong, strict=True):
+        np.testing.assert_array_equal(a.pop("frames"), b.pop("frames"))  # the same camera frames, step by step
     assert correct == wrong
     test = paired_sign_test(arm.successes(correct), arm.successes(wrong), "higher")
     assert test["wins"] == test["losses"] == 0 and test["p_value"] == 1.0
