@@ -82,8 +82,8 @@ NOT_REPRODUCED = {
     "correct_beats_rigid_succeeded",
 }
 """Orderings of the paper that the full run did not reproduce at every experiment seed (docs/results.md: at seeds 5,
-6 and 7 PB grouped by condition at one seed of three, the Correct PB grasped 10, 11 of 20 against the Wrong PB's 9,
-9, not significant); they are recorded with both numbers, not asserted."""
+6 and 7 PB grouped by condition at one seed of three, the Correct PB grasped 10, 11, 10 of 20 against the Wrong PB's
+9, 9, 6, pooled p = 0.105); they are recorded with both numbers, not asserted."""
 
 
 def test_pb_figures_are_measured_against_shuffled_labels(quick):
