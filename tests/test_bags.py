@@ -120,3 +120,47 @@ def test_a_model_trained_on_imported_bags_recognises_a_held_out_bag(tmp_path):
     one_step = model.one_step(episode.x, model.class_pb("m4"))
     np.testing.assert_allclose(predicted[:, :4], one_step[: len(predicted), :4], rtol=0, atol=1e-5)
     np.testing.assert_array_equal(predicted[:, 4:], episode.x[1 : len(predicted) + 1, 4:])
+
+
+CAMERA_ROS = {
+    "period": 0.1,
+    "state": [{"signal": "z", "topic": "/cam/image", "type": "sensor_msgs/Image"}],
+    "command": [{"signal": "tau", "topic": "/pm/cmd", "type": "std_msgs/Float64MultiArray"}],
+}
+
+
+@pytest.mark.parametrize(
+    ("storage", "image_type", "suffix"),
+    [("mcap", "sensor_msgs/Image", ".npz"), ("bag", "sensor_msgs/CompressedImage", ".parquet")],
+)
+def test_a_bag_with_an_image_topic_imports_into_an_episode_whose_frames_are_the_messages(
+    tmp_path, storage, image_type, suffix
+):
+    """The camera plant logged as Image (raw rgb8) or CompressedImage (PNG) messages: frames exactly as logged."""
+    from dpmpb.frames import open_frames
+
+    cam = dict(CAMERA_ROS, state=[dict(CAMERA_ROS["state"][0], type=image_type)])
+    cfg = config_from_dict(synthetic.image_config().model_dump(mode="json") | {"ros": cam})
+    topics = TopicMap(cfg)
+    rng = np.random.default_rng(4)
+    _, tau, frames = synthetic.image_rollout(1.0, 40, rng)
+    path = tmp_path / ("cam.bag" if storage == "bag" else "cam")
+    with BagWriter(path, storage) as bag:
+        for k in range(len(tau)):
+            t = 10.0 + 0.1 * k + rng.uniform(-0.01, 0.01)
+            if k != 20:  # a frame the camera dropped: the step holds the one before
+                for topic, msg in topics.image_messages({"camera": frames[k]}, bag.new, t).items():
+                    bag.write(topic, msg, t)
+            for topic, msg in topics.command_messages(tau[k], bag.new, t + 0.002).items():
+                bag.write(topic, msg, t + 0.002)
+    result = import_bag(path, cfg, "c1", tmp_path / "data", suffix)
+    assert result.path == tmp_path / "data" / "c1" / f"cam{suffix}" and result.stale["/cam/image"] == 1
+    episode = load_episode(result.path, cfg)  # no encoder: the latent columns stay NaN, the frames are the data
+    assert len(episode) >= 38 and np.isnan(episode.x[:, :4]).all()
+    np.testing.assert_array_equal(episode.x[:, 4:], tau[: len(episode)])
+    expected = frames[: len(episode)].copy()
+    expected[20] = frames[19]
+    stored = open_frames(result.path, cfg.signal("z"), len(episode)).read()
+    np.testing.assert_array_equal(stored, expected)
+    if suffix == ".parquet":  # SPEC 11's PNG folder beside the table
+        assert len(list((tmp_path / "data" / "c1" / "cam.z").glob("*.png"))) == len(episode)

@@ -46,7 +46,7 @@ def test_held_draws_change_at_the_given_rate_and_stay_unpredictable():
 
 @pytest.mark.parametrize(
     "kind, step, match",
-    [("brownian", 0.1, "'uniform', 'hold' or 'walk'"), ("walk", 2.0, "--step"), ("hold", 0, "--step")],
+    [("brownian", 0.1, "'uniform', 'hold', 'walk' or 'return'"), ("walk", 2.0, "--step"), ("hold", 0, "--step")],
 )
 def test_bad_motion_options(kind, step, match):
     with pytest.raises(ConfigError, match=match):

@@ -222,6 +222,54 @@ def test_export_then_import_keeps_every_value(tmp_path):
     assert {d.condition for d in done} == {"m1", "m2"}
 
 
+def camera_config(**lerobot):
+    """The point mass with a camera: image signal `cam` (`6 x 8`, camera key `front`) beside q, dq and tau."""
+    raw = synthetic.config().model_dump(mode="json")
+    cam = {"name": "cam", "kind": "image", "size": [6, 8], "latent": 2, "camera": "front"}
+    return config_from_dict(raw | {"signals": [cam, *raw["signals"]]} | ({"lerobot": lerobot} if lerobot else {}))
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".parquet"])
+def test_image_features_import_as_the_episodes_frames_and_export_back(fixture_root, tmp_path, suffix):
+    """observation.images.front (PNG bytes) -> the frames of image signal cam; export writes them back losslessly."""
+    from dpmpb.frames import open_frames
+
+    root, xs = fixture_root
+    cfg = camera_config()  # cam from observation.images.<its camera> by default
+    done = import_lerobot(root, cfg, "task", tmp_path / "data", suffix)
+    for d, x in zip(done, xs, strict=True):
+        episode = load_episode(d.path, cfg)
+        np.testing.assert_array_equal(episode.x[:, 2:], x)  # the numeric signals as before
+        assert np.isnan(episode.x[:, :2]).all()  # cam's latent: no encoder yet
+        np.testing.assert_array_equal(episode.frames["cam"].read(), np.stack([frame(k) for k in range(len(x))]))
+    assert (suffix == ".parquet") == (tmp_path / "data" / done[0].condition / "episode_000000.cam").is_dir()
+
+    summary = export_lerobot(tmp_path / "data", cfg, tmp_path / "lr", fps=10)
+    assert "observation.images.front" in summary["features"]
+    spec = read_dataset(tmp_path / "lr").features["observation.images.front"]
+    assert spec["dtype"] == "image" and spec["shape"] == [6, 8, 3]
+    exported = episode_frames(tmp_path / "lr", "observation.images.front", 1)  # PNG bytes, as LeRobot stores them
+    assert len(exported) == 28  # exported in class order: m1's second episode
+    np.testing.assert_array_equal(exported, np.stack([frame(k) for k in range(28)]))
+    back = import_lerobot(tmp_path / "lr", cfg, "task", tmp_path / "back", suffix)
+    before = {d.path.name: x for d, x in zip(done, xs, strict=True)}
+    assert sorted(b.path.name for b in back) == sorted(before)
+    for b in back:
+        x = before[b.path.name]
+        frames = open_frames(b.path, cfg.signal("cam"), len(x)).read()
+        np.testing.assert_array_equal(frames, np.stack([frame(k) for k in range(len(x))]))
+        np.testing.assert_array_equal(load_episode(b.path, cfg).x[:, 2:], x)
+
+    # Another feature by name; a missing one and a video one are refused naming the signal and the feature.
+    other = camera_config(images=[{"signal": "cam", "feature": "observation.images.wrist"}])
+    with pytest.raises(DataError, match=r"no feature 'observation.images.wrist' for image signal 'cam' \(its camera "):
+        import_lerobot(root, other, "task", tmp_path / "none")
+    edit_info(root, lambda info: info["features"]["observation.images.front"].update(dtype="video"))
+    with pytest.raises(DataError, match=r"'observation.images.front' \(image signal 'cam'\) is stored as MP4 video"):
+        import_lerobot(root, cfg, "task", tmp_path / "none")
+    assert not (tmp_path / "none").exists()
+
+
 def test_the_cli_imports_and_exports(fixture_root, tmp_path):
     root, xs = fixture_root
     cfg = tmp_path / "pm.yaml"

@@ -12,7 +12,9 @@ topic map (`ros:`, `dpmpb.rosmsg`). Every mapped topic is resampled onto the con
   in the episode's `stale` column; the step times are its `time` column (bag time, s).
 
 A bag without a mapped topic, with a mapped topic of another message type, with no message on one, or one that cannot
-be read (truncated, not a bag) is refused by name. Image topics are decoded frame by frame (`bag_frames`).
+be read (truncated, not a bag) is refused by name. An image signal's topic is decoded onto the same grid (each
+message picked decoded once) and written as the episode's frames: an array in the `.npz`, PNG files beside a `.csv` /
+`.parquet` (SPEC section 11).
 
 Export (`export_bag`): an episode's commands on the config's command topics, the model's one-step predictions
 (`<ns>/prediction/<signal>`), the PB (`<ns>/pb`) and, when calibrated, the anomaly scores (`<ns>/anomaly`,
@@ -124,7 +126,7 @@ def read_topics(path: Path, config: Config) -> tuple[rosmsg.TopicMap, dict[str, 
                     f"{path}: topic {topic} is {logged} in the bag, but the config maps it as {msg_type.name}"
                 )
             logs[topic] = TopicLog(msg_type)
-        entries = [*topics.state_entries, *topics.command_entries]
+        entries = topics.numeric_entries
         numeric = [have[t] for t in logs if not logs[t].type.image]
         try:
             for conn, stamp, raw in reader.messages(connections=numeric):
@@ -168,42 +170,69 @@ def step_times(logs: dict[str, TopicLog], period: float, where: str) -> np.ndarr
 def import_bag(
     path: str | Path, config: Config, condition: str, root: str | Path, suffix: str = ".parquet"
 ) -> Imported:
-    """One bag -> the episode `root/condition/<bag name><suffix>` (see the module docstring)."""
+    """One bag -> the episode `root/condition/<bag name><suffix>` (see the module docstring).
+
+    Image signals' topics are decoded onto the same grid and written as the episode's frames (SPEC section 11: an
+    array in the `.npz`, a PNG folder beside a `.csv` / `.parquet`).
+    """
     path = Path(path)
     if suffix not in EPISODE_SUFFIXES:
         raise DataError(f"--format {suffix[1:]!r}: use csv, parquet or npz")
     topics, logs, reader = read_topics(path, config)
-    reader.close()
-    times = step_times(logs, topics.period, str(path))
-    need = min_length(config)
-    if len(times) < need:
-        raise DataError(
-            f"{path}: {len(times)} steps of {topics.period} s where all mapped topics have messages; a training "
-            f"window needs {need} (n_burn + n_step + 1)"
-        )
-    stale_any = np.zeros(len(times), bool)
-    stale, skipped, picked = {}, {}, {}
-    for topic, log in logs.items():
-        idx = newest(np.asarray(log.stamps), times)
-        no_fresh = np.r_[False, idx[1:] == idx[:-1]]
-        stale[topic], stale_any = int(no_fresh.sum()), stale_any | no_fresh
-        skipped[topic] = int(idx[-1] - idx[0] + 1 - len(np.unique(idx)))
-        picked[topic] = idx
-    columns = []
-    for e in [*topics.state_entries, *topics.command_entries]:
-        values = np.stack(logs[e.topic].values[e.signal])
-        columns.append(values[picked[e.topic]])
-    x = np.concatenate(columns, axis=1)
+    try:
+        times = step_times(logs, topics.period, str(path))
+        need = min_length(config)
+        if len(times) < need:
+            raise DataError(
+                f"{path}: {len(times)} steps of {topics.period} s where all mapped topics have messages; a training "
+                f"window needs {need} (n_burn + n_step + 1)"
+            )
+        stale_any = np.zeros(len(times), bool)
+        stale, skipped, picked = {}, {}, {}
+        for topic, log in logs.items():
+            idx = newest(np.asarray(log.stamps), times)
+            no_fresh = np.r_[False, idx[1:] == idx[:-1]]
+            stale[topic], stale_any = int(no_fresh.sum()), stale_any | no_fresh
+            skipped[topic] = int(idx[-1] - idx[0] + 1 - len(np.unique(idx)))
+            picked[topic] = idx
+        frames = {
+            name: _frames_at(reader, path, config.signal(name), e, picked[e.topic]) for name, e in topics.images.items()
+        }
+    finally:
+        reader.close()
+    values = {e.signal: np.stack(logs[e.topic].values[e.signal])[picked[e.topic]] for e in topics.numeric_entries}
+    # An image signal's latent columns are not data (the frames are): any value, here NaN.
+    x = np.concatenate([values.get(s.name, np.full((len(times), s.dim), np.nan)) for s in config.ordered], axis=1)
     name = path.name.removesuffix(".bag") if path.is_file() else path.name
     out = Path(root) / condition / f"{name}{suffix}"
-    write_episode(out, x, config, {"time": times, "stale": stale_any.astype(np.int8)})
+    write_episode(out, x, config, {"time": times, "stale": stale_any.astype(np.int8)}, frames=frames)
     return Imported(out, len(times), stale, skipped, float(times[0]))
 
 
-def bag_frames(path: str | Path, config: Config, signal: str) -> tuple[np.ndarray, np.ndarray]:
-    """The frames of an image signal's topic on the bag's step grid: (`(T, H, W, 3)` uint8, step times `(T,)`).
+def _frames_at(reader, path: Path, signal, entry: rosmsg.Entry, idx: np.ndarray) -> np.ndarray:
+    """The frames of an image topic's messages number `idx` `(T,)`, decoded once each: `(T, H, W, C)` uint8.
 
-    The same grid and hold-the-newest rule as the numeric signals of `import_bag`; every frame is decoded once.
+    `C` is the image signal's channels (grey signals: Pillow's conversion of the decoded RGB).
+    """
+    conn = next(c for c in reader.connections if c.topic == entry.topic)
+    wanted, decoded = set(idx.tolist()), {}
+    grey = signal.frame_shape[2] == 1
+    for i, (c, _, raw) in enumerate(reader.messages(connections=[conn])):
+        if i in wanted:
+            where = f"{path}: {entry.where}, message {i}"
+            frame = rosmsg.decode_image(reader.deserialize(raw, c.msgtype), entry.type, where)
+            decoded[i] = rosmsg.grey(frame) if grey else frame
+    shapes = {f.shape for f in decoded.values()}
+    if len(shapes) > 1:
+        raise DataError(f"{path}: {entry.where}: frames of different sizes {sorted(shapes)}")
+    return np.stack([decoded[i] for i in idx])
+
+
+def bag_frames(path: str | Path, config: Config, signal: str) -> tuple[np.ndarray, np.ndarray]:
+    """The frames of an image signal's topic on the bag's step grid: (`(T, H, W, C)` uint8, step times `(T,)`).
+
+    The same grid and hold-the-newest rule as the numeric signals of `import_bag` (which writes these frames with
+    the episode); every frame is decoded once.
     """
     path = Path(path)
     topics, logs, reader = read_topics(path, config)
@@ -213,16 +242,7 @@ def bag_frames(path: str | Path, config: Config, signal: str) -> tuple[np.ndarra
         entry = topics.images[signal]
         times = step_times(logs, topics.period, str(path))
         idx = newest(np.asarray(logs[entry.topic].stamps), times)
-        conn = next(c for c in reader.connections if c.topic == entry.topic)
-        wanted, decoded = set(idx.tolist()), {}
-        for i, (c, _, raw) in enumerate(reader.messages(connections=[conn])):
-            if i in wanted:
-                where = f"{path}: {entry.where}, message {i}"
-                decoded[i] = rosmsg.decode_image(reader.deserialize(raw, c.msgtype), entry.type, where)
-        shapes = {f.shape for f in decoded.values()}
-        if len(shapes) > 1:
-            raise DataError(f"{path}: {entry.where}: frames of different sizes {sorted(shapes)}")
-        return np.stack([decoded[i] for i in idx]), times
+        return _frames_at(reader, path, config.signal(signal), entry, idx), times
     finally:
         reader.close()
 
@@ -344,7 +364,7 @@ def export_bag(
 
     config = config or model.config
     topics = rosmsg.TopicMap(config)
-    episode = load_episode(episode_path, config, min_rows=2)
+    episode = load_episode(episode_path, config, min_rows=2, encoders=model.autoencoders)
     table = read_table(Path(episode_path))
     times = np.asarray(table["time"], np.float64) if "time" in table else np.arange(len(episode)) * topics.period
     p = np.asarray(model.p if p is None else p, np.float32)

@@ -645,13 +645,15 @@ def collect(
     motion: Annotated[
         str,
         typer.Option(
-            help="Random motion: 'uniform' draws, 'hold' (draws held for random durations) or a bounded random 'walk'."
+            help="Random motion: 'uniform' draws, 'hold' (draws held for random durations), a bounded random 'walk' "
+            "or 'return' (uniform draws pulled back to where their sum started: for commands that change a target)."
         ),
     ] = "uniform",
     step: Annotated[
         float,
         typer.Option(
-            help="walk, keyboard, gamepad: step as a fraction of each range; hold: probability of a new draw per step."
+            help="walk, keyboard, gamepad: step as a fraction of each range; hold: probability of a new draw per step; "
+            "return: the pull back per step (1 / its time constant in steps)."
         ),
     ] = 0.1,
     teach: Annotated[
@@ -1196,9 +1198,10 @@ def ros_collect(
     condition: Annotated[str, typer.Option(help="Condition (class) of the recording.")],
     ros_config: RosConfigOpt = None,
     steps: StepsOpt = UNTIL_STOPPED,
-    motion: Annotated[str, typer.Option(help="Random motion: 'uniform', 'hold' or 'walk'.")] = "uniform",
+    motion: Annotated[str, typer.Option(help="Random motion: 'uniform', 'hold', 'walk' or 'return'.")] = "uniform",
     step: Annotated[
-        float, typer.Option(help="walk: step as a fraction of each range; hold: new-draw probability.")
+        float,
+        typer.Option(help="walk: step as a fraction of each range; hold: new-draw probability; return: pull back."),
     ] = 0.1,
     teach: Annotated[
         str | None,
@@ -1244,9 +1247,11 @@ def ros_sim(
     ros_config: RosConfigOpt = None,
     motion: Annotated[
         str | None,
-        typer.Option(help="Drive itself by random motion ('uniform', 'hold', 'walk') instead of following /cmd."),
+        typer.Option(
+            help="Drive itself by random motion ('uniform', 'hold', 'walk', 'return') instead of following /cmd."
+        ),
     ] = None,
-    step: Annotated[float, typer.Option(help="walk / hold parameter of the random motion.")] = 0.3,
+    step: Annotated[float, typer.Option(help="walk / hold / return parameter of the random motion.")] = 0.3,
     seed: Annotated[int, typer.Option(help="Seed of the environment and the random motion.")] = 0,
     steps: Annotated[int | None, typer.Option(help="Stop after this many steps (default: run until Ctrl-C).")] = None,
 ) -> None:

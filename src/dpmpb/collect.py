@@ -7,8 +7,10 @@ that disagree, and it reads back faster than PNG files (no decoding). `.parquet`
 
 Random motion (the paper's (1)) draws inside each control range: `uniform` draws a new command every step, `hold`
 keeps each uniform draw for a random number of steps (a new one with probability `step` at each step), `walk` is a
-bounded random walk whose steps are `step` times the range. Teaching (the paper's (2)) is a callable policy
-(`package.module:callable`), or a person at the keyboard or with a gamepad (`pip install 'dpmpb[gamepad]'`).
+bounded random walk whose steps are `step` times the range, `return` draws uniformly less `step` times the sum of the
+commands so far (for a command that changes a target: the target wanders around where it started). Teaching (the
+paper's (2)) is a callable policy (`package.module:callable`), or a person at the keyboard or with a gamepad
+(`pip install 'dpmpb[gamepad]'`).
 """
 
 from __future__ import annotations
@@ -41,26 +43,39 @@ def random_motion(config: Config, kind: str = "uniform", step: float = 0.1, seed
 
 
 def random_policy(lo: np.ndarray, hi: np.ndarray, kind: str = "uniform", step: float = 0.1, seed: int = 0) -> Policy:
-    """A random-motion policy inside `[lo, hi]` (`(U,)` each): `uniform` draws, held draws (`hold`) or a random `walk`.
+    """A random-motion policy inside `[lo, hi]` (`(U,)` each): `uniform`, `hold`, `walk` or `return` draws.
 
     `hold`: a new uniform draw with probability `step` at each step (held for 1 / `step` steps on average), so the
     data also shows the robot settling under a constant command, between the jumps. The next command stays
     unpredictable: the best one-step prediction, `(1 - step) * u[t-1] + step * mean`, still errs by `step * (2 -
     step)` of a uniform draw's variance (0.51 at 0.3), so structure selection keeps it out of the outputs (an STM)
     for `step` well above 0.11 at the paper's L_thre = 0.2. `walk`: steps of `step` times the range, reflected at
-    the range's ends, so it keeps exploring instead of sticking to a bound.
+    the range's ends, so it keeps exploring instead of sticking to a bound. `return`: for a command that is the
+    change of a target (the hand's `dl_ref`), uniform draws less `step` times the drift (the sum of the commands so
+    far), so the target wanders about its start with a time constant of 1 / `step` steps instead of random-walking
+    into a corner of its range.
     """
     lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
     rng = np.random.default_rng(seed)
     if kind == "uniform":
         return lambda s, k: rng.uniform(lo, hi)
-    if kind not in ("walk", "hold"):
-        raise ConfigError(f"--motion must be 'uniform', 'hold' or 'walk', got {kind!r}")
+    if kind not in ("walk", "hold", "return"):
+        raise ConfigError(f"--motion must be 'uniform', 'hold', 'walk' or 'return', got {kind!r}")
     if not 0 < step <= 1:
         raise ConfigError(
             f"--step must be in (0, 1] (walk: a fraction of each control range; hold: the probability of a new "
-            f"draw per step), got {step}"
+            f"draw per step; return: the pull back per step), got {step}"
         )
+    if kind == "return":
+        drift, tau = np.zeros(len(lo)), 1.0 / step
+
+        def back(s: np.ndarray, k: int) -> np.ndarray:
+            nonlocal drift
+            u = np.clip(rng.uniform(lo, hi) - drift / tau, lo, hi)
+            drift = drift + u
+            return u
+
+        return back
     u = rng.uniform(lo, hi)
 
     def hold(s: np.ndarray, k: int) -> np.ndarray:

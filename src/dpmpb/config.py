@@ -443,13 +443,16 @@ class LeRobotConfig(_Section):
     """How a LeRobot dataset's vector features map onto the signals (`dpmpb import lerobot`, `dpmpb export lerobot`).
 
     Absent (or a side left out): the state signals fill `observation.state` and the control signals fill `action`,
-    in config order.
+    in config order; each image signal's frames are the image feature `observation.images.<its camera>`.
     """
 
     state: list[LeRobotFeature] | None = None
     """Features giving the state signals (every state signal exactly once)."""
     action: list[LeRobotFeature] | None = None
     """Features giving the control signals (every control signal exactly once)."""
+    images: list[LeRobotFeature] | None = None
+    """Image features (`dtype: image`, frames stored as PNG/JPEG) giving the image signals, no `index` (absent: each
+    image signal from `observation.images.<its camera>`)."""
 
 
 class Config(_Section):
@@ -746,6 +749,13 @@ def lerobot_map(config: Config) -> dict[str, list[tuple[str, list[int]]]]:
     return _lerobot_parts(config.lerobot or LeRobotConfig(), config.signals)
 
 
+def lerobot_images(config: Config) -> dict[str, str]:
+    """Image signal -> the LeRobot feature of its frames (`lerobot.images`, or `observation.images.<camera>`)."""
+    given = (config.lerobot.images if config.lerobot else None) or []
+    named = {e.signal: e.feature for e in given}
+    return {s.name: named.get(s.name, f"observation.images.{s.camera}") for s in config.images}
+
+
 def _lerobot_parts(section: LeRobotConfig, signals: list[Signal]) -> dict[str, list[tuple[str, list[int]]]]:
     out: dict[str, list[tuple[str, list[int]]]] = {}
     for side, default_feature, kind in (("state", "observation.state", "state"), ("action", "action", "control")):
@@ -776,7 +786,10 @@ def _check_lerobot(section: LeRobotConfig, signals: list[Signal]) -> None:
                 raise ValueError(f"{where}: unknown signal {e.signal!r}; signals are {', '.join(by_name)}")
             sig = by_name[e.signal]
             if sig.kind != kind:
-                raise ValueError(f"{where}: {e.signal!r} is a {sig.kind} signal; lerobot.{side} maps {kind} signals")
+                hint = " (image signals go under lerobot.images)" if sig.is_image else ""
+                raise ValueError(
+                    f"{where}: {e.signal!r} is a {sig.kind} signal; lerobot.{side} maps {kind} signals{hint}"
+                )
             if e.signal in seen:
                 raise ValueError(f"{where}: signal {e.signal!r} is mapped twice (also in {seen[e.signal]})")
             seen[e.signal] = where
@@ -788,6 +801,20 @@ def _check_lerobot(section: LeRobotConfig, signals: list[Signal]) -> None:
         missing = [s.name for s in signals if s.kind == kind and s.name not in seen]
         if missing:
             raise ValueError(f"lerobot.{side}: no feature for {kind} signal(s) {', '.join(missing)}")
+    features = set(_lerobot_parts(section, signals))
+    for i, e in enumerate(section.images or []):
+        where = f"lerobot.images[{i}] ({e.signal})"
+        if e.signal not in by_name or not by_name[e.signal].is_image:
+            images = ", ".join(s.name for s in signals if s.is_image) or "none"
+            raise ValueError(f"{where}: {e.signal!r} is not an image signal (image signals: {images})")
+        if e.signal in seen:
+            raise ValueError(f"{where}: signal {e.signal!r} is mapped twice (also in {seen[e.signal]})")
+        seen[e.signal] = where
+        if e.index is not None:
+            raise ValueError(f"{where}: an image feature takes no index (the whole frame is the signal's)")
+        if e.feature in features:
+            raise ValueError(f"{where}: feature {e.feature!r} also gives numeric signals")
+        features.add(e.feature)
     for feature, parts in _lerobot_parts(section, signals).items():
         clash = _overlap(parts)
         if clash:

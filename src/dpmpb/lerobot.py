@@ -16,13 +16,14 @@ Import (`import_lerobot`): each episode becomes `DATA/<condition>/<name>.<ext>`,
 config's feature map (`config.lerobot_map`: by default the state signals fill `observation.state` and the control
 signals `action`, in config order); the condition is the episode's task or the value of a column (constant over the
 episode), turned into a class name. Every other scalar feature is kept as a column of the episode (e.g. `disturbed`,
-`next.reward`); `timestamp` becomes the `time` column unless the dataset has its own `time`. Image features are
-not episode columns: `episode_frames` reads an episode's frames `(T, H, W, 3)` uint8 (the lead wires them to image
-signals); video features are not decoded.
+`next.reward`); `timestamp` becomes the `time` column unless the dataset has its own `time`. An image signal's
+frames come from an image feature (`lerobot.images`, default `observation.images.<camera>`), decoded
+(`episode_frames`) and written as the episode's frames (SPEC section 11); video features are not decoded.
 
 Export (`export_lerobot`): a dataset folder `DATA/<class>/<episode>` as one data file, the classes as the tasks, the
-signals as float64 features (so a round trip keeps every value), every other column of the episodes as a scalar
-feature, and the episode's name in the episodes table (`dpmpb/episode`) so that an import gives it back.
+signals as float64 features (so a round trip keeps every value), each image signal's frames as an image feature
+(PNG, lossless, at the signal's size), every other column of the episodes as a scalar feature, and the episode's
+name in the episodes table (`dpmpb/episode`) so that an import gives it back.
 """
 
 from __future__ import annotations
@@ -38,8 +39,9 @@ from typing import Any
 
 import numpy as np
 
-from dpmpb.config import CLASS_NAME, Config, lerobot_map
+from dpmpb.config import CLASS_NAME, Config, lerobot_images, lerobot_map
 from dpmpb.errors import DataError
+from dpmpb.rosmsg import decode_compressed, grey
 
 CODEBASE_VERSION = "v3.0"
 INFO_PATH = "meta/info.json"
@@ -298,6 +300,9 @@ def import_lerobot(
         and spec.get("dtype") not in CAMERA
         and list(spec.get("shape") or [1]) == [1]
     ]
+    images = lerobot_images(config)
+    for signal, feature in images.items():
+        _image_feature(dataset, feature, signal)
     columns_of = {s.name: s for s in config.signals}
     names: dict[str, Any] = {}
     done = []
@@ -318,7 +323,14 @@ def import_lerobot(
             values = _vectors(table[feature], dims[feature], f"{where}, feature {feature!r}")
             for signal, index in entries:
                 parts[signal] = values[:, index]
-        x = np.concatenate([parts[s.name] for s in config.ordered], axis=1)
+        frames = {}
+        for signal, feature in images.items():
+            frames[signal] = episode_frames(dataset, feature, int(episode["episode_index"]))
+            if config.signal(signal).frame_shape[2] == 1:
+                frames[signal] = np.stack([grey(f) for f in frames[signal]])
+        n = len(next(iter(parts.values())))
+        # An image signal's latent columns are not data (its frames are): any value, here NaN.
+        x = np.concatenate([parts.get(s.name, np.full((n, s.dim), np.nan)) for s in config.ordered], axis=1)
         if len(x) < need:
             raise DataError(f"{where}: {len(x)} frames; a training window needs {need} (n_burn + n_step + 1)")
         extra = {}
@@ -334,10 +346,10 @@ def import_lerobot(
         if clash:
             raise DataError(f"{where}: feature(s) {', '.join(clash)} have the name of a signal's column")
         path = Path(out) / condition / f"{_episode_name(episode)}{suffix}"
-        done.append((Imported(int(episode["episode_index"]), path, condition, len(x)), x, extra))
-    for imported, x, extra in done:  # only once every episode has been read: a refused dataset writes nothing
-        write_episode(imported.path, x, config, extra)
-    return [imported for imported, _, _ in done]
+        done.append((Imported(int(episode["episode_index"]), path, condition, len(x)), x, extra, frames))
+    for imported, x, extra, frames in done:  # only once every episode has been read: a refused dataset writes nothing
+        write_episode(imported.path, x, config, extra, frames=frames)
+    return [imported for imported, *_ in done]
 
 
 def _raw_condition(dataset: LeRobotDataset, episode: dict, condition_from: str) -> Any:
@@ -384,14 +396,33 @@ def _episode_name(episode: dict) -> str:
     return f"episode_{int(episode['episode_index']):06d}"
 
 
+def _image_feature(dataset: LeRobotDataset, feature: str, signal: str) -> dict:
+    """The spec of the image feature giving image signal `signal`; refuses a missing, video or non-image one."""
+    spec = dataset.features.get(feature)
+    if spec is None:
+        cameras = [f for f, v in dataset.features.items() if v.get("dtype") in CAMERA] or ["none"]
+        raise DataError(
+            f"{dataset.root}: no feature {feature!r} for image signal {signal!r} (its camera features: "
+            f"{', '.join(cameras)}); map it with lerobot: images: [{{signal: {signal}, feature: ...}}] in the config"
+        )
+    if spec.get("dtype") == "video":
+        raise DataError(
+            f"{dataset.root}: feature {feature!r} (image signal {signal!r}) is stored as MP4 video ({VIDEO_PATH}); "
+            "dpmpb reads frames stored as images (dtype image) only: decode the video to frames first"
+        )
+    if spec.get("dtype") != "image":
+        raise DataError(
+            f"{dataset.root}: feature {feature!r} is {spec.get('dtype')}, not an image feature (for {signal!r})"
+        )
+    return spec
+
+
 def episode_frames(dataset: LeRobotDataset | str | Path, feature: str, episode_index: int) -> np.ndarray:
     """The frames of an image feature in one episode, `(T, H, W, 3)` uint8 (PNG/JPEG bytes or files decoded).
 
     Refuses, naming the feature, a feature that is not an image one, a video feature (MP4: dpmpb has no video
     decoder), frames of different sizes and undecodable bytes.
     """
-    from dpmpb.rosmsg import decode_compressed
-
     dataset = dataset if isinstance(dataset, LeRobotDataset) else read_dataset(dataset)
     spec = dataset.features.get(feature)
     if spec is None:
@@ -455,9 +486,10 @@ def export_lerobot(data: str | Path, config: Config, out: str | Path, fps: float
     signal_columns = {c for s in config.signals for c in s.column_names}
 
     # Columns beyond the signals, each a scalar feature (absent from an episode: null there).
-    extra_tables = [read_table(e.path) for e in dataset.episodes]
+    images = lerobot_images(config)
+    extra_tables = [read_table(e.path, skip=tuple(images)) for e in dataset.episodes]
     extra_names = list(dict.fromkeys(c for t in extra_tables for c in t if c not in signal_columns))
-    reserved = sorted(set(extra_names) & (set(FRAME_COLUMNS) | set(mapping)))
+    reserved = sorted(set(extra_names) & (set(FRAME_COLUMNS) | set(mapping) | set(images.values())))
     if reserved:
         raise DataError(f"{data}: episode column(s) {', '.join(reserved)} have the name of a LeRobot column or feature")
 
@@ -489,6 +521,13 @@ def export_lerobot(data: str | Path, config: Config, out: str | Path, fps: float
             for i, col in zip(index, config.signal(signal).column_names, strict=True):
                 names[i] = col
         features[feature] = {"dtype": "float64", "shape": [len(names)], "names": names}
+    for signal, feature in images.items():
+        columns[feature] = _image_column([e.frames[signal] for e in dataset.episodes])
+        features[feature] = {
+            "dtype": "image",
+            "shape": list(config.signal(signal).frame_shape),
+            "names": ["height", "width", "channels"],
+        }
     for name in extra_names:
         cells = [t.get(name) for t in extra_tables]
         text = any(c is not None and c.dtype == object for c in cells)
@@ -528,7 +567,11 @@ def export_lerobot(data: str | Path, config: Config, out: str | Path, fps: float
         "video_path": None,
         "features": features,
     }
-    stats = {name: _stats(_as_matrix(columns[name])) for name, spec in features.items() if spec["dtype"] != "string"}
+    stats = {
+        name: _stats(_as_matrix(columns[name]))
+        for name, spec in features.items()
+        if spec["dtype"] not in ("string", "image")
+    }
 
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
@@ -552,6 +595,23 @@ def export_lerobot(data: str | Path, config: Config, out: str | Path, fps: float
         "fps": fps_value,
         "features": list(features),
     }
+
+
+def _image_column(episodes: list) -> Any:
+    """The frames of every episode (`dpmpb.frames.Frames` each) as LeRobot's image column: `{bytes: PNG, path}`."""
+    import io
+
+    import pyarrow as pa
+    from PIL import Image
+
+    cells = []
+    for frames in episodes:
+        for chunk in frames.chunks():
+            for frame in chunk:
+                buf = io.BytesIO()
+                Image.fromarray(frame[..., 0] if frame.shape[2] == 1 else frame).save(buf, format="PNG")
+                cells.append({"bytes": buf.getvalue(), "path": None})
+    return pa.array(cells, pa.struct([("bytes", pa.binary()), ("path", pa.string())]))
 
 
 def _tasks_table(tasks: list[str]):

@@ -119,6 +119,7 @@ class RosRobot(Robot):
         self.listen = listen
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[Any, float]] = {}
+        self._decoded: tuple[tuple, dict[str, np.ndarray]] = ((), {})
         watched = dict(self.topics.state_topics)
         if listen:
             watched.update(self.topics.command_topics)
@@ -182,12 +183,29 @@ class RosRobot(Robot):
             raise RobotError(str(err)) from None
 
     def latest(self) -> Observation | None:
-        """The newest state (stamp: arrival of its oldest part), or None until every state topic has spoken."""
+        """The newest state (stamp: arrival of its oldest part), or None until every state topic has spoken.
+
+        Image topics' messages are decoded into `Observation.frames` under their signals' camera keys (the run time
+        encodes them); a message already decoded is not decoded again.
+        """
         got = self._snapshot(list(self.topics.state_topics))
         if got is None:
             return None
         s = self._read(self.topics.state, got)
-        return Observation(s, min(stamp for _, stamp in got.values()))
+        frames = {}
+        if self.topics.images:
+            msgs = tuple(got[e.topic][0] for e in self.topics.images.values())
+            done = self._decoded[0]
+            if len(msgs) != len(done) or any(a is not b for a, b in zip(msgs, done, strict=True)):
+                self._decoded = (msgs, self._read_frames(got))
+            frames = self._decoded[1]
+        return Observation(s, min(stamp for _, stamp in got.values()), frames=frames)
+
+    def _read_frames(self, got: dict[str, tuple[Any, float]]) -> dict[str, np.ndarray]:
+        try:
+            return self.topics.frames({t: m for t, (m, _) in got.items()})
+        except DataError as err:  # an encoding we do not read, a truncated image
+            raise RobotError(str(err)) from None
 
     def command(self) -> np.ndarray | None:
         """Listen mode: the newest command someone else sent, `(U,)`, or None before the first one."""
@@ -393,32 +411,36 @@ def simulate(
 
     Without `motion` (lockstep, like a simulator stepped by its controller) every message on the first command topic
     advances the environment one step with that command, and the new state is published at once. With `motion`
-    (`uniform`, `hold`, `walk`: `dpmpb.collect.random_motion`) it drives itself once a period: it publishes the
-    state, then the command it draws on the command topics (as a teleoperated robot's command topic shows it), then
-    steps, so a listener reads each state with the command that follows it. Ends after `steps` steps or on
-    Ctrl-C / shutdown; returns the steps simulated.
+    (`uniform`, `hold`, `walk`, `return`: `dpmpb.collect.random_motion`) it drives itself once a period: it
+    publishes the state, then the command it draws on the command topics (as a teleoperated robot's command topic
+    shows it), then steps, so a listener reads each state with the command that follows it. A robot with a camera
+    (image signals in the config) publishes each observation's frame on the image signals' topics with its state.
+    Ends after `steps` steps or on Ctrl-C / shutdown; returns the steps simulated.
     """
     from dpmpb.collect import random_motion
-    from dpmpb.runtime import GymRobot, resolve_env
+    from dpmpb.runtime import GymRobot, resolve_robot_env
 
     rospy = init_node(node_name)
     topics = rosmsg.TopicMap(config)
-    robot = GymRobot(resolve_env(entry, condition), config)
+    robot = GymRobot(resolve_robot_env(entry, condition, config), config)
     obs = robot.reset(seed=seed)
     lock = threading.Lock()
     state_pubs = {t: rospy.Publisher(t, message_class(m.name), queue_size=1) for t, m in topics.state_topics.items()}
     command_pubs = {}
     count = [0]
 
-    def publish_state(s: np.ndarray) -> None:
-        for topic, msg in topics.state_messages(s, new_message, rospy.get_time()).items():
+    def publish_state(o: Observation) -> None:
+        """The observation's numeric states and (a camera robot) its frames, on the state topics."""
+        now = rospy.get_time()
+        messages = topics.state_messages(o.s, new_message, now) | topics.image_messages(o.frames, new_message, now)
+        for topic, msg in messages.items():
             state_pubs[topic].publish(msg)
 
-    def advance(u: np.ndarray) -> np.ndarray:
+    def advance(u: np.ndarray) -> Observation:
         robot.send(np.clip(u, *_bounds(config)))
         robot.wait_until(robot.now() + robot.period)
         count[0] += 1
-        return robot.latest().s
+        return robot.latest()
 
     try:
         if motion is None:
@@ -447,7 +469,7 @@ def simulate(
             while not rospy.is_shutdown() and (steps is None or count[0] < steps):
                 if count[0] == 0:
                     with lock:
-                        publish_state(obs.s)
+                        publish_state(obs)
                 time.sleep(0.1 if count[0] == 0 else 0.05)
             for sub in subs:
                 sub.unregister()
@@ -456,15 +478,14 @@ def simulate(
                 t: rospy.Publisher(t, message_class(m.name), queue_size=1) for t, m in topics.command_topics.items()
             }
             policy = random_motion(config, motion, step, seed + 1000)
-            s = obs.s
             tick = rospy.get_time()
             k = 0
             while not rospy.is_shutdown() and (steps is None or k < steps):
-                publish_state(s)
-                u = policy(s, k)
+                publish_state(obs)
+                u = policy(obs.s, k)
                 for topic, msg in topics.command_messages(u, new_message, rospy.get_time()).items():
                     command_pubs[topic].publish(msg)
-                s = advance(u)
+                obs = advance(u)
                 k += 1
                 tick += topics.period
                 time.sleep(max(0.0, tick - rospy.get_time()))

@@ -246,6 +246,13 @@ def decode_image(msg: Any, msg_type: MsgType | str, where: str = "image") -> np.
     return np.ascontiguousarray(pixels[..., :3])
 
 
+def grey(frame: np.ndarray) -> np.ndarray:
+    """An RGB frame `(H, W, 3)` as grey `(H, W, 1)` uint8, as Pillow converts it (a grey image's RGB gives it back)."""
+    from PIL import Image
+
+    return np.asarray(Image.fromarray(frame).convert("L"), np.uint8)[..., None]
+
+
 def decode_compressed(data: bytes, where: str = "image") -> np.ndarray:
     """JPEG or PNG bytes as an RGB frame `(H, W, 3)` uint8."""
     from PIL import Image, UnidentifiedImageError
@@ -264,8 +271,13 @@ def _buffer(data: Any) -> np.ndarray:
 
 
 def encode_image(msg: Any, msg_type: MsgType, frame: np.ndarray, fmt: str = "png") -> None:
-    """Fill an image message from an RGB frame `(H, W, 3)` uint8 (raw: rgb8; compressed: `fmt`)."""
+    """Fill an image message from an RGB frame `(H, W, 3)` or a grey one `(H, W)` / `(H, W, 1)`, uint8.
+
+    Raw: rgb8 (grey: mono8); compressed: `fmt` (png or jpeg).
+    """
     frame = np.ascontiguousarray(frame, np.uint8)
+    if frame.ndim == 3 and frame.shape[2] == 1:
+        frame = frame[..., 0]
     if msg_type.image == "compressed":
         from PIL import Image
 
@@ -274,8 +286,9 @@ def encode_image(msg: Any, msg_type: MsgType, frame: np.ndarray, fmt: str = "png
         msg.format = fmt
         msg.data = _bytes_like(msg.data, buf.getvalue())
         return
+    channels = 1 if frame.ndim == 2 else 3
     msg.height, msg.width = frame.shape[:2]
-    msg.encoding, msg.is_bigendian, msg.step = "rgb8", 0, frame.shape[1] * 3
+    msg.encoding, msg.is_bigendian, msg.step = ("mono8" if channels == 1 else "rgb8"), 0, frame.shape[1] * channels
     msg.data = _bytes_like(msg.data, frame.tobytes())
 
 
@@ -321,9 +334,10 @@ NewMessage = Any
 class TopicMap:
     """The config's `ros` section, resolved: which topic gives or takes which part of `x = (s, u)`.
 
-    `state(latest)` / `command(latest)` read `s` `(S,)` / `u` `(U,)` from the newest message of each topic;
-    `command_messages(u)` / `state_messages(s)` build the messages to publish or to write to a bag.
-    Image signals' entries are kept apart in `images` (signal -> entry); they give frames, not values.
+    `state(latest)` / `command(latest)` read the numeric states `(S_numeric,)` / `u` `(U,)` from the newest message
+    of each topic; `command_messages(u)` / `state_messages(s)` build the messages to publish or to write to a bag.
+    Image signals' entries are kept apart in `images` (signal -> entry); they give frames, not values (`frames`,
+    `image_messages`).
     """
 
     def __init__(self, config, ros=None):
@@ -343,9 +357,17 @@ class TopicMap:
             fields = () if msg_type.image else field_list(msg_type, e.field)
             return Entry(name, e.topic, msg_type, fields, e.index, e.names, dim)
 
-        self.images = {s.name: entry(s.name, 0) for s in config.signals if s.kind == "image"}
-        self.state_entries = [entry(s.name, s.dim) for s in config.states]
+        self.images = {s.name: entry(s.name, 0) for s in config.images}
+        self.cameras = {s.name: s.camera for s in config.images}
+        """Image signal -> the camera key its frame goes under in an observation (`Observation.frames`)."""
+        self._grey = {s.name: s.frame_shape[2] == 1 for s in config.images}
+        self.state_entries = [entry(s.name, s.dim) for s in config.numeric_states]
         self.command_entries = [entry(s.name, s.dim) for s in config.controls]
+
+    @property
+    def numeric_entries(self) -> list[Entry]:
+        """The entries that give values (numeric states, then commands), in `x`'s order."""
+        return [*self.state_entries, *self.command_entries]
 
     @property
     def period(self) -> float:
@@ -371,8 +393,28 @@ class TopicMap:
         return np.concatenate([e.read(latest[e.topic]) for e in entries]) if entries else np.zeros(0)
 
     def state(self, latest: dict[str, Any]) -> np.ndarray:
-        """`s` `(S,)` from the newest message of every state topic (`latest`: topic -> message)."""
+        """The numeric states `(S_numeric,)` (`Config.numeric_states`) from the newest message of every state topic.
+
+        `latest`: topic -> message. Image signals' topics give frames instead (`frames`).
+        """
         return self._read(self.state_entries, latest)
+
+    def frames(self, latest: dict[str, Any]) -> dict[str, np.ndarray]:
+        """Camera key -> the decoded frame `(H, W, 3)` uint8 of every image signal (`latest`: topic -> message)."""
+        out = {}
+        for name, e in self.images.items():
+            frame = decode_image(latest[e.topic], e.type, e.where)
+            out[self.cameras[name]] = grey(frame) if self._grey[name] else frame
+        return out
+
+    def image_messages(self, frames: dict[str, np.ndarray], new: NewMessage, stamp: float) -> dict[str, Any]:
+        """Messages carrying the frames (camera key -> `(H, W, 3)` uint8) on the image topics (a simulated camera)."""
+        out = {}
+        for name, e in self.images.items():
+            msg = new(e.type, stamp)
+            encode_image(msg, e.type, frames[self.cameras[name]])
+            out[e.topic] = msg
+        return out
 
     def command(self, latest: dict[str, Any]) -> np.ndarray:
         """`u` `(U,)` read back from the newest message of every command topic."""

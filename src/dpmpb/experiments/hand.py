@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dpmpb.anomaly import AnomalyDetector
-from dpmpb.collect import control_bounds
+from dpmpb.collect import random_motion
 from dpmpb.config import Config
 from dpmpb.control import Controller
 from dpmpb.experiments.common import (
@@ -86,17 +86,7 @@ def grasp_motion(config: Config, seed: int, tau: float = RETURN_STEPS):
     recognition, contact detection and grasp keeping take place, so every episode samples the same dynamics and PB
     is left to carry what differs between them: the object.
     """
-    lo, hi = control_bounds(config)
-    rng = np.random.default_rng(seed)
-    drift = np.zeros(len(lo))
-
-    def policy(s: np.ndarray, k: int) -> np.ndarray:
-        nonlocal drift
-        u = np.clip(rng.uniform(lo, hi) - drift / tau, lo, hi)
-        drift = drift + u
-        return u
-
-    return policy
+    return random_motion(config, "return", 1.0 / tau, seed)
 
 
 WARMUP = 8
