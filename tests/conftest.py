@@ -1,8 +1,9 @@
 """Shared fixtures: synthetic datasets with a known answer and models trained on them once per session.
 
 The numeric one: a point mass carrying four masses. The image one: the camera plant under three drags, seen only
-through 64 x 64 frames. The autoencoder's defaults were chosen on frames of seed 0 and the camera plant's
-`train.pb_l2` on datasets of seeds 1 and 2 (benchmarks/README.md); the tests' data are seed 5, looked at by no choice.
+through 64 x 64 frames. The hand one: the flexible hand, empty or holding the hammer. The autoencoder's defaults were
+chosen on frames of seed 0 and the camera plant's `train.pb_l2` on datasets of seeds 1 and 2 (benchmarks/README.md);
+the tests' data are seed 5, looked at by no choice.
 """
 
 from __future__ import annotations
@@ -64,6 +65,51 @@ def img_config():
 def img_model(img_root, img_config):
     """A DPMPB seeing the camera plant only through its frames: autoencoder, structure selection, PB."""
     return train(load_dataset(img_root, img_config), img_config)
+
+
+HAND_OBJECTS = ("none", "hammer")
+"""The hand's conditions in the session's hand model: the empty hand and the hammer."""
+HAND_DATA = {"episodes": 3, "steps": 200}
+HAND_TRAIN = {"epochs": 20, "structure": "STM", "seed": 0}
+"""The hand model's training: 20 epochs, the structure fixed at STM (the paper's result, and what selection gives in the
+quick hand experiment, tests/experiments/test_hand.py; selecting it here would cost its select_epochs again)."""
+
+
+@pytest.fixture(scope="session")
+def hand_root(tmp_path_factory):
+    """DATA/<object>/ep*.parquet: the flexible hand holding each of `HAND_OBJECTS`, random motion around the grasp.
+
+    The hand experiment's `grasp_motion` (`dpmpb ros sim --motion return --step 0.05`): with plain uniform or held
+    draws the muscle targets random-walk away from the grasp, every episode into its own corner, and a model of this
+    size did not tell the hammer from the empty hand offline (docs/ros.md).
+    """
+    from dpmpb.collect import collect
+    from dpmpb.experiments.hand import grasp_motion
+    from dpmpb.tasks import task_config
+
+    root = tmp_path_factory.mktemp("hand") / "data"
+    cfg = task_config("hand")
+    for i, obj in enumerate(HAND_OBJECTS):
+        n = HAND_DATA["episodes"]
+        factory = lambda k, i=i: grasp_motion(cfg, seed=100 * i + k)
+        collect("dpmpb.tasks.hand:make", cfg, obj, n, HAND_DATA["steps"], root, factory, seed=10 * i)
+    return root
+
+
+@pytest.fixture(scope="session")
+def hand_config():
+    from dpmpb.config import config_from_dict
+    from dpmpb.tasks import task_config
+
+    raw = task_config("hand").model_dump(mode="json")
+    raw["train"].update(HAND_TRAIN)
+    return config_from_dict(raw)
+
+
+@pytest.fixture(scope="session")
+def hand_model(hand_root, hand_config):
+    """A DPMPB of the flexible hand (the shipped network size) that recognises the hammer: ROS, recognition tests."""
+    return train(load_dataset(hand_root, hand_config), hand_config)
 
 
 @pytest.fixture

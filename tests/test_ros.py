@@ -102,16 +102,15 @@ def spawn(args: list[str], env: dict, log: Path) -> subprocess.Popen:
 
 RECORD = textwrap.dedent(
     """
-    import json, sys, time, rospy
+    import sys, time, rospy
     from sensor_msgs.msg import JointState
     rospy.init_node("recorder", anonymous=True, disable_signals=True)
-    stamps = []
-    sub = rospy.Subscriber(sys.argv[1], JointState, lambda m: stamps.append(m.header.stamp.to_sec()), queue_size=10**5)
-    try:
-        while True:
-            time.sleep(0.1)
-    except KeyboardInterrupt:
-        print(json.dumps(stamps), flush=True)
+    def keep(m):  # one line a message, written at once: a recorder stopped by any signal has lost nothing
+        sys.stdout.write(f"{m.header.stamp.to_sec()!r}\\n")
+        sys.stdout.flush()
+    sub = rospy.Subscriber(sys.argv[1], JointState, keep, queue_size=10**5)
+    while True:
+        time.sleep(0.1)
     """
 )
 
@@ -123,12 +122,14 @@ class Recorder:
     """
 
     def __init__(self, topic: str, env: dict, tmp: Path):
-        self.out = tmp / f"record{topic.replace('/', '_')}.json"
+        self.out = tmp / f"record{topic.replace('/', '_')}.txt"
         self.proc = subprocess.Popen([sys.executable, "-c", RECORD, topic], env=env, stdout=open(self.out, "w"))
 
     def stamps(self) -> np.ndarray:
-        stop(self.proc, signal.SIGINT)
-        return np.sort(json.loads(self.out.read_text().strip().splitlines()[-1]))
+        stop(self.proc, signal.SIGKILL)
+        text = self.out.read_text()
+        complete = text[: text.rfind("\n") + 1]  # a line cut off by the kill is not a message
+        return np.sort([float(line) for line in complete.splitlines()])
 
 
 def robot_gaps(stamps: np.ndarray, times: np.ndarray) -> int:
@@ -157,27 +158,6 @@ def test_without_rospy_dpmpb_ros_says_what_to_install(monkeypatch):
 
 
 # -- the simulated hand over ROS -------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def hand_model(tmp_path_factory):
-    """A small hand model (STM, few epochs): enough to close the loop, not to grasp well."""
-    from dpmpb.collect import collect, random_motion
-    from dpmpb.config import config_from_dict
-    from dpmpb.data import load_dataset
-    from dpmpb.tasks import task_config
-    from dpmpb.trainer import train
-
-    tmp = tmp_path_factory.mktemp("hand")
-    raw = task_config("hand").model_dump(mode="json")
-    raw["model"]["units"] = [16] * 8
-    raw["train"].update(epochs=3, select_epochs=1, structure="STM", n_step=3, n_burn=2)
-    cfg = config_from_dict(raw)
-    for cond in ("none", "hammer"):
-        collect("dpmpb.tasks.hand:make", cfg, cond, 2, 60, tmp / "data", lambda i: random_motion(cfg, "hold", 0.3, i))
-    path = tmp / "hand.safetensors"
-    save_model(train(load_dataset(tmp / "data", cfg), cfg), path)
-    return path
-
-
 def test_collect_over_ros_records_what_the_robot_did(master, tmp_path):
     """Lockstep hand node + `dpmpb ros collect`: the episode equals the same commands replayed in the simulator."""
     from dpmpb.runtime import GymRobot, resolve_env
@@ -213,10 +193,18 @@ def control_args(model: Path, log: Path, steps: int) -> list[str]:
     return [*DPMPB, "ros", "control", str(model), "--steps", str(steps), "--log", str(log), "--json"]
 
 
-def test_control_at_10_hz_counts_overruns_and_stale_steps(master, hand_model, tmp_path):
+@pytest.fixture(scope="module")
+def hand_path(hand_model, tmp_path_factory):
+    """The session's hand model (conftest.py: the empty hand and the hammer) as a file for the node."""
+    path = tmp_path_factory.mktemp("hand") / "hand.safetensors"
+    save_model(hand_model, path)
+    return path
+
+
+def test_control_at_10_hz_counts_overruns_and_stale_steps(master, hand_path, tmp_path):
     recorder = Recorder("/hand/joint_states", master, tmp_path)
     sim = spawn([*DPMPB, "ros", "sim", "--env", "hand", "--condition", "hammer"], master, tmp_path / "sim.log")
-    node = spawn(control_args(hand_model, tmp_path / "ep.parquet", 100), master, tmp_path / "node.log")
+    node = spawn(control_args(hand_path, tmp_path / "ep.parquet", 100), master, tmp_path / "node.log")
     try:
         deadline = time.monotonic() + 120
         while not (tmp_path / "ep.parquet").exists() and time.monotonic() < deadline:
@@ -245,12 +233,12 @@ def test_control_at_10_hz_counts_overruns_and_stale_steps(master, hand_model, tm
     assert gaps - 2 <= out["stale"] <= gaps + 4, (out["stale"], gaps)
 
 
-def test_sigint_and_a_dead_master_lose_no_recorded_step(hand_model, tmp_path):
+def test_sigint_and_a_dead_master_lose_no_recorded_step(hand_path, tmp_path):
     proc, env = start_master(tmp_path)
     recorder = Recorder("/hand/joint_states", env, tmp_path)
     sim = spawn([*DPMPB, "ros", "sim", "--env", "hand", "--condition", "none"], env, tmp_path / "sim.log")
     log = tmp_path / "ep.parquet"
-    node = spawn(control_args(hand_model, log, 10**6), env, tmp_path / "node.log")
+    node = spawn(control_args(hand_path, log, 10**6), env, tmp_path / "node.log")
     try:
         deadline = time.monotonic() + 120
         while not log.exists() and time.monotonic() < deadline:
@@ -278,6 +266,7 @@ PROBE = textwrap.dedent(
     import json, sys, time, rospy
     from std_msgs.msg import Float64, Float64MultiArray, String
     rospy.init_node("probe", disable_signals=True)
+    held, signal = sys.argv[1], sys.argv[2]
     got = {}
     def keep(name):
         def store(m):
@@ -286,14 +275,14 @@ PROBE = textwrap.dedent(
     subs = [rospy.Subscriber("/dpmpb/condition", String, keep("condition")),
             rospy.Subscriber("/dpmpb/pb", Float64MultiArray, keep("pb")),
             rospy.Subscriber("/dpmpb/anomaly", Float64, keep("anomaly")),
-            rospy.Subscriber("/dpmpb/anomaly/q", Float64, keep("anomaly_q")),
-            rospy.Subscriber("/dpmpb/prediction/q", Float64MultiArray, keep("prediction_q"))]
+            rospy.Subscriber(f"/dpmpb/anomaly/{signal}", Float64, keep("anomaly_signal")),
+            rospy.Subscriber(f"/dpmpb/prediction/{signal}", Float64MultiArray, keep("prediction_signal"))]
     hold = rospy.Publisher("/dpmpb/hold", String, queue_size=10)
     deadline = time.time() + 90
     while len(got) < 5 and time.time() < deadline:
         time.sleep(0.05)
-    time.sleep(2.0)
-    for name in [sys.argv[1]] * 20 + [""] * 5:  # hold a class for 2 s, then release it
+    time.sleep(float(sys.argv[3]))
+    for name in [held] * 20 + [""] * 5:  # hold a class for 2 s, then release it
         hold.publish(String(data=name))
         time.sleep(0.1)
     print(json.dumps(got))
@@ -301,50 +290,85 @@ PROBE = textwrap.dedent(
 )
 
 
-def test_monitor_recognises_the_condition_from_the_topics(master, syn_model, tmp_path):
-    """A self-driving point mass (m2) on ROS; `dpmpb ros monitor` recognises it as fast as offline recognition."""
+def live_and_offline(model, log: Path, table: dict, truth: str, init: str | None = None) -> tuple[int, int]:
+    """Steps to recognise `truth` (and stay) live, from the log's `pb_class`, and offline, streaming the same rows
+    through an updater that starts from the same p (`init`, default online.init).
+
+    The live updater is a thread beside the loop: live row k has seen rows 0 .. k-1, so the offline classes are
+    compared one row later. A stale row has no recognition of its own: the class of the row before holds.
+    """
     from dpmpb.online import OnlinePBUpdater, steps_to_recognize
 
-    model_path, ros_yaml = tmp_path / "syn.safetensors", tmp_path / "ros.yaml"
-    save_model(syn_model, model_path)
-    ros_yaml.write_text(yaml.safe_dump({"ros": SYN_ROS}))
-    cfg = tmp_path / "syn.yaml"
-    save_config(synthetic.config(), cfg)
-    sim_args = ["ros", "sim", "--env", "dpmpb.synthetic:make", "--condition", "m2", "--config", str(cfg)]
-    sim = spawn([*DPMPB, *sim_args, "--ros-config", str(ros_yaml), "--motion", "uniform"], master, tmp_path / "s")
+    episode = load_episode(log, model.config)
+    p0 = None if init is None else model.initial_pb(init)
+    offline = [r.cls for r in OnlinePBUpdater(model, p0=p0).stream(episode.x)]
+    live = [str(c) for c in table["pb_class"]]
+    for k in range(1, len(live)):
+        live[k] = live[k] or live[k - 1]
+    live = live[1:]
+    assert offline[-1] == truth and live[-1] == truth, (offline[-1], live[-1])
+    since_off, since_live = steps_to_recognize(offline[:-1], truth), steps_to_recognize(live, truth)
+    assert since_off is not None and since_live is not None, (since_live, since_off)
+    return since_live, since_off
+
+
+def within_the_updates(model, out: dict, since_off: int) -> float:
+    """The step by which the live node has done the updates with which offline recognition settled, give or take
+    two steps of the updater thread's lag.
+
+    Offline, every row after the buffer holds `n_thre` updates p once. Live, the updater thread updates once on the
+    newest of the rows that came while it was busy: a thread that kept up (as on an unloaded 2-core machine) updated
+    at every row and the bound is `since_off + 2`; one slowed down by a loaded machine updated every `r` rows, and
+    needs `r` times the steps for the same updates. A node that lost rows, updated on wrong ones or stopped
+    updating settles later than that, or never.
+    """
+    n_thre = model.config.online.n_thre
+    rows = out["steps"] - out["stale"] - 1  # the rows the loop handed to the updater
+    r = max(1.0, (rows - n_thre + 1) / max(out["pb_updates"], 1))
+    return since_off + 2 + max(since_off - n_thre + 1, 0) * (r - 1)
+
+
+MONITOR_STEPS = 250
+"""Periods (25 s) the hand is monitored: from the empty hand's p, offline recognition of the hammer took 110 steps on
+the rows of one run (from the mean p it is the hammer from the start: with two classes that would test nothing)."""
+
+
+def test_monitor_recognises_the_grasped_object_from_the_topics(master, hand_model, hand_path, tmp_path):
+    """The hand holding the hammer as a ROS node, moved by someone else; `dpmpb ros monitor`, starting from the empty
+    hand's p, recognises the hammer within the steps the offline recognition of the same rows needs, and publishes
+    p, condition, anomaly and prediction topics; the hold topic holds and releases p."""
+    sim_args = ["ros", "sim", "--env", "hand", "--condition", "hammer", "--motion", "return", "--step", "0.05"]
+    sim = spawn([*DPMPB, *sim_args, "--seed", "7"], master, tmp_path / "sim.log")
     log = tmp_path / "monitor.parquet"
-    recorder = Recorder("/pm/joint_states", master, tmp_path)
-    mon_args = ["ros", "monitor", str(model_path), "--ros-config", str(ros_yaml), "--steps", "120"]
-    node = spawn([*DPMPB, *mon_args, "--log", str(log), "--json"], master, tmp_path / "node.log")
-    try:
-        probe = subprocess.run([sys.executable, "-c", PROBE, "m0.5"], env=master, capture_output=True, text=True)
-        assert node.wait(120) == 0, (tmp_path / "node.log").read_text()[-3000:]
+    recorder = Recorder("/hand/muscles", master, tmp_path)
+    mon_args = ["ros", "monitor", str(hand_path), "--init", "none", "--steps", str(MONITOR_STEPS), "--log", str(log)]
+    node = spawn([*DPMPB, *mon_args, "--json"], master, tmp_path / "node.log")
+    try:  # hold the hammer's p for 2 s (3 s in), then release it
+        probe = subprocess.run([sys.executable, "-c", PROBE, "hammer", "theta", "3"], env=master, capture_output=True,
+                               text=True)  # fmt: skip
+        assert node.wait(180) == 0, (tmp_path / "node.log").read_text()[-3000:]
     finally:
         stop(node)
         stop(sim, signal.SIGINT)
     out = last_json(tmp_path / "node.log")
     table = read_table(log)
     gaps = robot_gaps(recorder.stamps(), table["time"])  # periods the robot's own process published nothing in
-    assert out["steps"] == 120 and gaps - 2 <= out["stale"] <= gaps + 4, (out["stale"], gaps)
+    # Stale steps as the robot caused them, give or take the node's own: on this 2-core machine loaded 10 times over,
+    # its subscriber threads were held up for up to half a second now and then (14 stale steps against 2 robot gaps
+    # in 250); a node that lost every other message would count over a hundred.
+    assert out["steps"] == MONITOR_STEPS and out["errors"] == 0, out
+    assert gaps - 2 <= out["stale"] <= gaps + 4 + MONITOR_STEPS // 20, (out["stale"], gaps)
     published = json.loads(probe.stdout.strip().splitlines()[-1])
-    assert set(published) == {"condition", "pb", "anomaly", "anomaly_q", "prediction_q"}
-    assert len(published["pb"]) == syn_model.pb.shape[1] and len(published["prediction_q"]) == 2
-
-    # The same rows offline: the live updater (a thread beside the loop) recognises m2 within the steps offline
-    # recognition needs, give or take the thread's lag of a step or two. Live row k has seen rows 0 .. k-1.
-    episode = load_episode(log, syn_model.config)
-    offline = [r.cls for r in OnlinePBUpdater(syn_model).stream(episode.x)]
-    live = [str(c) for c in table["pb_class"]]
-    for k in range(1, len(live)):  # a stale row has no recognition of its own: the class of the row before holds
-        live[k] = live[k] or live[k - 1]
-    live = live[1:]
-    assert offline[-1] == "m2" and live[-1] == "m2" and out["class"] == "m2"
-    since_off, since_live = steps_to_recognize(offline[:-1], "m2"), steps_to_recognize(live, "m2")
-    assert since_off is not None and since_live is not None and since_live <= since_off + 2, (since_live, since_off)
-    # The hold topic held p at m0.5's centroid for a while (the updater went on beside it), then released it.
-    pb = np.stack([table[f"pb_{i}"] for i in range(syn_model.pb.shape[1])], axis=1)
-    held = np.all(np.isclose(pb, syn_model.class_pb("m0.5"), atol=1e-6), axis=1)
-    assert 5 <= held.sum() < len(held) - 10 and not held[-1]
+    assert set(published) == {"condition", "pb", "anomaly", "anomaly_signal", "prediction_signal"}, published
+    assert len(published["pb"]) == hand_model.pb.shape[1] and len(published["prediction_signal"]) == 2
+    # The hold topic held p at the hammer's centroid for a while (the updater went on beside it), then released it.
+    pb = np.stack([table[f"pb_{i}"] for i in range(hand_model.pb.shape[1])], axis=1)
+    held = np.all(np.isclose(pb, hand_model.class_pb("hammer"), atol=1e-6), axis=1)
+    assert 5 <= held.sum() < len(held) - 10 and not held[-1], held.sum()
+    since_live, since_off = live_and_offline(hand_model, log, table, "hammer", init="none")
+    bound = within_the_updates(hand_model, out, since_off)
+    print(f"hammer recognised live after {since_live} steps, offline after {since_off} (bound {bound:.1f}, {out})")
+    assert since_live <= bound, (since_live, since_off, bound, out)
 
 
 # -- a bag written by Debian's rosbag ---------------------------------------------------------------------------
@@ -371,3 +395,64 @@ def test_a_bag_written_by_debians_rosbag_imports_as_logged(tmp_path):
     assert result.path == tmp_path / "data" / "m2" / "run7.parquet"
     assert len(episode) >= 58 and all(v == 0 for v in result.stale.values())
     np.testing.assert_array_equal(episode.x, x[: len(episode)])
+
+
+# -- a camera over ROS -------------------------------------------------------------------------------------------
+CAM_ROS = {
+    "period": 0.1,
+    "state": [{"signal": "z", "topic": "/cam/image", "type": "sensor_msgs/Image"}],
+    "command": [{"signal": "tau", "topic": "/cam/cmd", "type": "std_msgs/Float64MultiArray"}],
+}
+
+
+def camera_frames(config, seed: int, steps: int) -> dict[bytes, list[int]]:
+    """What `dpmpb ros sim --env dpmpb.synthetic:make_camera --motion hold --step 0.2 --seed SEED` shows, frame by
+    frame: the bytes of each frame -> the steps it was shown at."""
+    from dpmpb.collect import random_motion
+    from dpmpb.runtime import GymRobot, resolve_robot_env
+
+    robot = GymRobot(resolve_robot_env("dpmpb.synthetic:make_camera", "c1", config), config)
+    obs, policy = robot.reset(seed=seed), random_motion(config, "hold", 0.2, seed + 1000)
+    shown: dict[bytes, list[int]] = {}
+    for k in range(steps):
+        shown.setdefault(obs.frames["camera"].tobytes(), []).append(k)
+        robot.send(np.clip(policy(obs.s, k), -1.0, 1.0))
+        robot.wait_until(robot.now() + robot.period)
+        obs = robot.latest()
+    return shown
+
+
+def test_a_camera_model_runs_on_image_messages_through_the_node(master, img_model, tmp_path):
+    """The camera plant publishing sensor_msgs/Image; the node decodes each message into the observation's frame,
+    the run time encodes it for the model (the PB updater runs on the latents) and logs the frame with its row."""
+    from dpmpb.frames import open_frames
+
+    cfg, ros_yaml, model_path = tmp_path / "cam.yaml", tmp_path / "cam_ros.yaml", tmp_path / "cam.safetensors"
+    save_config(synthetic.image_config(), cfg)
+    ros_yaml.write_text(yaml.safe_dump({"ros": CAM_ROS}))
+    save_model(img_model, model_path)
+    sim_args = ["ros", "sim", "--env", "dpmpb.synthetic:make_camera", "--condition", "c1", "--config", str(cfg)]
+    sim_args += ["--ros-config", str(ros_yaml), "--motion", "hold", "--step", "0.2", "--seed", "3"]
+    sim = spawn([*DPMPB, *sim_args], master, tmp_path / "sim.log")
+    log = tmp_path / "cam.npz"
+    mon_args = ["ros", "monitor", str(model_path), "--ros-config", str(ros_yaml), "--steps", "60", "--log", str(log)]
+    node = spawn([*DPMPB, *mon_args, "--json"], master, tmp_path / "node.log")
+    try:
+        assert node.wait(180) == 0, (tmp_path / "node.log").read_text()[-3000:]
+    finally:
+        stop(node)
+        stop(sim, signal.SIGINT)
+    out = last_json(tmp_path / "node.log")
+    assert out["steps"] == 60 and out["errors"] == 0 and out["stale"] < 15, out  # an unencoded frame is an error
+    table = read_table(log, skip=("z",))
+    frames = open_frames(log, img_model.config.signal("z"), 60).read()
+    # Every logged frame is one the camera showed, pixel for pixel, in the order it showed them.
+    shown = camera_frames(img_model.config, 3, 5000)
+    at = [shown.get(f.tobytes(), [None])[0] for f in frames]
+    assert None not in at, at
+    assert np.all(np.diff(at) >= 0) and np.sum(np.diff(at) == 1) >= 40, at
+    fresh = table["stale"] == 0
+    assert len(np.unique(frames[fresh].reshape(int(fresh.sum()), -1), axis=0)) >= 40  # the mass moves
+    # The PB updater ran on the encoded frames: p moved away from where it started.
+    pb = np.stack([table[f"pb_{i}"] for i in range(img_model.pb.shape[1])], axis=1)
+    assert np.isfinite(pb[fresh]).all() and np.ptp(pb[fresh], axis=0).max() > 1e-3

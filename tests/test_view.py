@@ -13,16 +13,16 @@ import pytest
 pytest.importorskip("rerun", reason="pip install -e '.[view]' (scripts/test.sh does)")
 
 
-def test_adapt_saves_a_recording_that_reads_back(syn_root, syn_model, tmp_path):
+def adapt_recording(model, episode: Path, tmp_path: Path) -> tuple[dict[str, int], subprocess.CompletedProcess]:
+    """`dpmpb adapt MODEL EPISODE --view rerun:FILE.rrd`, read back with `rerun rrd print`: (entity -> rows, run)."""
     from dpmpb.modelfile import save_model
 
-    model = tmp_path / "m.safetensors"
-    save_model(syn_model, model)
+    path = tmp_path / "m.safetensors"
+    save_model(model, path)
     rrd = tmp_path / "adapt.rrd"
-    episode = sorted((Path(syn_root) / "m2").iterdir())[0]
     env = dict(os.environ, HOME=str(tmp_path), XDG_CONFIG_HOME=str(tmp_path / "config"))  # analytics off, privately
     run = subprocess.run(
-        [sys.executable, "-m", "dpmpb", "adapt", str(model), str(episode), "--view", f"rerun:{rrd}"],
+        [sys.executable, "-m", "dpmpb", "adapt", str(path), str(episode), "--view", f"rerun:{rrd}"],
         env=env,
         capture_output=True,
         text=True,
@@ -33,7 +33,12 @@ def test_adapt_saves_a_recording_that_reads_back(syn_root, syn_model, tmp_path):
     printed = subprocess.run([cli, "rrd", "print", "-v", str(rrd)], env=env, capture_output=True, text=True)
     assert printed.returncode == 0, printed.stderr[-2000:]
     chunks = [(e, int(n)) for n, e in re.findall(r"with (\d+) rows .*? - (/\S+)", printed.stdout)]
-    rows = {e: sum(n for f, n in chunks if f == e) for e, _ in chunks}
+    return {e: sum(n for f, n in chunks if f == e) for e, _ in chunks}, run
+
+
+def test_adapt_saves_a_recording_that_reads_back(syn_root, syn_model, tmp_path):
+    episode = sorted((Path(syn_root) / "m2").iterdir())[0]
+    rows, run = adapt_recording(syn_model, episode, tmp_path)
     steps = 300  # the episode's rows: one per step
     for entity in ("/pb/map/current", "/signals/q/0/observed", "/signals/dq/1/observed"):
         assert sum(n for e, n in rows.items() if e == entity) == steps, (entity, rows)
@@ -41,6 +46,15 @@ def test_adapt_saves_a_recording_that_reads_back(syn_root, syn_model, tmp_path):
     assert any(e == "/anomaly/all" for e in rows) and any(e == "/pb/map/trained" for e in rows)
     assert any(e == "/condition" for e in rows)
     assert "rerun:" not in run.stderr and "Rerun recording written" in run.stderr + run.stdout
+    assert not any(e.startswith("/camera") for e in rows)  # no image signal, no frames
+
+
+def test_the_recording_of_an_image_model_has_the_frames_and_their_predictions(img_root, img_model, tmp_path):
+    episode = sorted((Path(img_root) / "c1").glob("*.npz"))[0]
+    rows, _ = adapt_recording(img_model, episode, tmp_path)
+    steps = 150  # the camera plant's episodes
+    assert rows.get("/camera/z/observed") == steps and rows.get("/camera/z/predicted") == steps - 1, rows
+    assert rows.get("/signals/z/0/observed") == steps  # the latent, as any state
 
 
 def test_a_bad_view_is_refused():

@@ -438,11 +438,25 @@ def _view_adaptation(view: str, model, episode, results, rep: Reporter) -> None:
         limits = {"_all": det.threshold, **det.thresholds}
         for i, row in enumerate(det.steps):
             scores_at[int(row)] = {"_all": det.distances[i], **{k: v[i] for k, v in det.per_signal.items()}}
+    from dpmpb.view import decoded_frames
+
+    frames = {name: f.read() for name, f in episode.frames.items()}
+    predicted = decoded_frames(model, {n: pred[:, slices[n]] for n in model.outputs})  # row t - 1 predicts step t
     for r in results:
         t = r.step
         prediction = {n: pred[t - 1, slices[n]] for n in states} if t > 0 else {}
         viewer.step(
-            t, t * 1.0, r.p, r.cls, r.distance, episode.x[t, : model.config.s_dim], prediction, scores_at.get(t), limits
+            t,
+            t * 1.0,
+            r.p,
+            r.cls,
+            r.distance,
+            episode.x[t, : model.config.s_dim],
+            prediction,
+            scores_at.get(t),
+            limits,
+            {n: f[t] for n, f in frames.items()},
+            {n: f[t - 1] for n, f in predicted.items()} if t > 0 else {},
         )
     _close_view(viewer, rep)
 
@@ -1115,9 +1129,9 @@ def ros_control(
     given = _parse_refs(ref, model.config)
     refs: dict = {}
 
-    def warm_up(first) -> None:  # compile now, not inside the first control period
-        refs.update(initial_refs(model.config, terms, first.s, given))
-        controller.step(None, first.s, refs=refs or None)
+    def warm_up(s_first) -> None:  # compile now, not inside the first control period
+        refs.update(initial_refs(model.config, terms, s_first, given))
+        controller.step(None, s_first, refs=refs or None)
         controller.reset()
 
     p = None if pb in (None, "current") or adapt else model.initial_pb(pb)
@@ -1185,6 +1199,7 @@ def ros_monitor(
         "distance": runner.background.distance,
         "pb": _floats(runner.background.p),
         "recognised_since": steps_to_recognize(classes, runner.background.cls) if classes else None,
+        "pb_updates": runner.background.updates,
         "log": str(log),
     }
     rep.info(f"episode recorded in {log} ({report.steps} steps)")

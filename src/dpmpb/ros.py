@@ -27,6 +27,7 @@ import importlib
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -36,7 +37,11 @@ import numpy as np
 from dpmpb import rosmsg
 from dpmpb.config import Config, RosConfig
 from dpmpb.errors import DataError, RobotError
+from dpmpb.images import sensed_state
 from dpmpb.runtime import Observation, Robot, step_outputs
+
+PHASE_SPAN = 1.0
+"""Seconds of message arrivals a listening node takes the robot's phase from (`RosRobot.phase`)."""
 
 INSTALL = (
     "dpmpb ros needs ROS 1's Python packages (rospy). On Debian: apt-get install python3-rospy python3-rosmaster "
@@ -119,6 +124,7 @@ class RosRobot(Robot):
         self.listen = listen
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[Any, float]] = {}
+        self._arrivals: deque[float] = deque(maxlen=1000)
         self._decoded: tuple[tuple, dict[str, np.ndarray]] = ((), {})
         watched = dict(self.topics.state_topics)
         if listen:
@@ -138,8 +144,27 @@ class RosRobot(Robot):
         )
 
     def _receive(self, msg: Any, topic: str) -> None:
+        now = self.rospy.get_time()
         with self._lock:
-            self._latest[topic] = (msg, self.rospy.get_time())
+            self._latest[topic] = (msg, now)
+            self._arrivals.append(now)
+
+    def phase(self, span: float = PHASE_SPAN) -> float | None:
+        """When in its period (s, in `[0, period)`) the robot's messages arrive, or None before any.
+
+        The circular mean of the arrival times (mod the period) of every watched topic's messages over the last `span`
+        seconds.
+
+        One arrival would do for a robot that never stalls; on a loaded machine the one taken may be late by half a
+        period, and every step after it would then sit next to the robot's messages instead of between them.
+        """
+        with self._lock:
+            recent = [t for t in self._arrivals if t >= self.now() - span]
+        if not recent:
+            return None
+        angle = 2 * np.pi * (np.asarray(recent) % self.period) / self.period
+        mean = np.arctan2(np.sin(angle).mean(), np.cos(angle).mean())
+        return float(mean % (2 * np.pi)) / (2 * np.pi) * self.period
 
     def _snapshot(self, topics: list[str]) -> dict[str, tuple[Any, float]] | None:
         with self._lock:
@@ -150,16 +175,20 @@ class RosRobot(Robot):
     def wait_ready(self, timeout: float = 30.0) -> None:
         """Block until every topic has a message and every command topic a subscriber.
 
-        In listen mode then wait half a period (see the module docstring). Raises a `RobotError` naming what did not
-        come.
+        In listen mode then wait until half a period after the instant in its period at which the robot's messages
+        usually arrive (`phase`; see the module docstring). Raises a `RobotError` naming what did not come.
         """
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             got = self._snapshot(self.watched)
             listeners = all(p.get_num_connections() > 0 for p in self._pubs.values())
             if got is not None and listeners:
-                if self.listen:  # the next instant half a period after the robot's newest message
-                    target = max(stamp for _, stamp in got.values()) + self.period / 2
+                if self.listen:  # the next instant half a period after the robot's messages, as they usually come
+                    heard = self.now() - self._arrivals[0]
+                    if heard < PHASE_SPAN:  # just started: a span of arrivals to take their phase from
+                        time.sleep(PHASE_SPAN - heard)
+                    phase = self.phase()
+                    target = math.floor(self.now() / self.period) * self.period + phase + self.period / 2
                     target += max(0, math.ceil((self.now() - target) / self.period)) * self.period
                     self.wait_until(target)
                 return
@@ -307,14 +336,15 @@ def run(
     listen: bool = False,
     on_step: Callable[[int, dict, Any], None] | None = None,
     ready_timeout: float = 30.0,
-    warm_up: Callable[[Observation], None] | None = None,
+    warm_up: Callable[[np.ndarray], None] | None = None,
 ):
     """Run the run time's loop as a ROS node for `steps` periods (or until Ctrl-C / SIGINT).
 
     Returns (runner, report, the time the master went away or None).
 
     `listen`: publish no command; with no `policy` the newest command on the command topics is recorded as `u`.
-    `warm_up(first observation)` runs once every topic has spoken, before the first period (compile the controller).
+    `warm_up(s)` runs once every topic has spoken, before the first period (compile the controller), with the first
+    sensed state `s` `(S,)` (image signals' frames encoded by the model's autoencoders).
     `on_step(k, extra, runner)` after every step. The episode log is rewritten every `ros.flush_every` steps and at
     the end, whatever ends the run.
     """
@@ -372,9 +402,12 @@ def run(
         )
         robot.wait_ready(ready_timeout)
         first = robot.latest()
-        runner.warm_up(first.s)
+        s_first = first.s  # the sensed state: with image signals, their frames encoded (NaN without a model)
+        if config.images:
+            s_first = sensed_state(config, first.s, first.frames, runner.autoencoders)[0]
+        runner.warm_up(s_first)
         if warm_up is not None:
-            warm_up(first)
+            warm_up(s_first)
         if listen:  # compiling took a while: meet the robot's period in its middle again
             robot.wait_ready(ready_timeout)
         report = runner.run(steps)

@@ -7,7 +7,9 @@ Per step, on the timeline `step` (and `time`, robot seconds):
 - `condition`: the recognised class and its distance, as a text log entry whenever it changes;
 - `signals/<signal>/<i>/observed` and `.../predicted`: every dimension of every state signal against the model's
   one-step prediction of it;
-- `anomaly/all` and `anomaly/<signal>`: the anomaly scores, with their thresholds under `anomaly/threshold/...`.
+- `anomaly/all` and `anomaly/<signal>`: the anomaly scores, with their thresholds under `anomaly/threshold/...`;
+- `camera/<signal>/observed` and `camera/<signal>/predicted`: an image signal's frame and the model's one-step
+  prediction of it, its predicted latent decoded by the signal's autoencoder.
 
 Rerun's usage analytics are switched off (`rerun analytics disable`) before a viewer is started; a saved recording
 starts none. `rerun-sdk` is an optional extra: `pip install 'dpmpb[view]'`.
@@ -100,9 +102,18 @@ class RerunView:
         prediction: dict[str, np.ndarray] | None = None,
         scores: dict[str, float] | None = None,
         thresholds: dict[str, float] | None = None,
+        frames: dict[str, np.ndarray] | None = None,
+        predicted_frames: dict[str, np.ndarray] | None = None,
     ) -> None:
-        """Log one step: `observed` is `s` `(S,)`, `prediction` signal -> values, `scores` `_all`/signal -> d."""
+        """Log one step: `observed` is `s` `(S,)`, `prediction` signal -> values, `scores` `_all`/signal -> d.
+
+        `frames` / `predicted_frames`: image signal -> its observed / predicted frame `(H, W, C)` uint8.
+        """
         rr, rec = self.rr, self.rec
+        for kind, given in (("observed", frames), ("predicted", predicted_frames)):
+            for name, frame in (given or {}).items():
+                frame = np.asarray(frame, np.uint8)
+                rec.log(f"camera/{name}/{kind}", rr.Image(frame[..., 0] if frame.shape[-1] == 1 else frame))
         rec.set_time("step", sequence=k)
         rec.set_time("time", duration=float(t))
         if p is not None:
@@ -149,4 +160,22 @@ def runner_step(view: RerunView, runner, k: int, extra: dict, detector=None) -> 
         limits = {g: c.threshold for g, c in detector.calibration_for(p)[1].items()}
     condition, distance = (None, None) if p is None else model.recognize(p)
     observed = np.asarray(runner.log.rows[-1][: model.config.s_dim])
-    view.step(k, extra.get("time", k), p, condition, distance, observed, prediction, scores, limits)
+    frames = {name: f[-1] for name, f in runner.log.frames.items() if f}
+    predicted = {}
+    if runner.prediction is not None:
+        row = np.asarray(runner.prediction)
+        latents = {n: row[sl] for n, sl in model.output_slices().items()}
+        predicted = {n: f[0] for n, f in decoded_frames(model, latents).items()}
+    view.step(k, extra.get("time", k), p, condition, distance, observed, prediction, scores, limits, frames, predicted)
+
+
+def decoded_frames(model, latents: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Image signal -> frames `(N, H, W, C)` uint8 decoded from its latents `(N, latent)` (or `(latent,)`).
+
+    `latents` may hold any signals: those that are not image signals with an autoencoder are left out.
+    """
+    out = {}
+    for name, z in latents.items():
+        if name in model.autoencoders:
+            out[name] = model.autoencoders[name].decode(np.atleast_2d(np.asarray(z, np.float32)))
+    return out

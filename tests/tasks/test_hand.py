@@ -228,3 +228,20 @@ def test_open_hand_reset_and_bad_actions():
     assert open_obs[FINGER_TOUCH].sum() == 0.0 and open_obs[4] > grasp("cylinder")[4] + 0.02
     with pytest.raises(ValueError, match="finite"):
         env.step(np.full(8, np.nan))
+
+
+def test_the_session_hand_model_recognises_new_grasps_offline(hand_model, tmp_path):
+    """conftest's hand model (the empty hand and the hammer) names the object of new episodes as they stream in."""
+    from dpmpb.collect import collect
+    from dpmpb.data import load_dataset
+    from dpmpb.experiments.hand import grasp_motion
+    from dpmpb.online import OnlinePBUpdater, steps_to_recognize
+
+    cfg = hand_model.config
+    for i, obj in enumerate(("none", "hammer")):  # seeds the training data never used
+        policy = lambda k, i=i: grasp_motion(cfg, seed=900 + 10 * i + k)
+        collect("dpmpb.tasks.hand:make", cfg, obj, 2, 120, tmp_path / "new", policy, seed=900 + 10 * i)
+    for ep in load_dataset(tmp_path / "new", cfg).episodes:
+        classes = [r.cls for r in OnlinePBUpdater(hand_model).stream(ep.x)]
+        since = steps_to_recognize(classes, ep.cls)
+        assert since is not None and since <= 60, (ep.name, classes[-1], since)  # the buffer fills at step 20
