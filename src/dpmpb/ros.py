@@ -5,6 +5,8 @@ counting and episode log serve a ROS robot as they serve a simulated one:
 
 - `latest()` is the newest message of every state topic, read through the topic map; its stamp is the arrival time
   of the oldest of them (an observation is as old as its oldest part), so a topic that stops makes the step stale.
+  An image signal's topic (`sensor_msgs/Image`, `CompressedImage`) is decoded into the observation's frame, which
+  the run time encodes with the model's autoencoder.
 - `send(u)` publishes `u` on the command topics; in *listen* mode (`monitor`, teaching from a topic) nothing is
   published and `command()` reads back the newest command someone else sent.
 - the clock is ROS time; `wait_until` sleeps. In listen mode the loop's steps fall half a period after the robot's
@@ -153,7 +155,7 @@ class RosRobot(Robot):
         """When in its period (s, in `[0, period)`) the robot's messages arrive, or None before any.
 
         The circular mean of the arrival times (mod the period) of every watched topic's messages over the last `span`
-        seconds.
+        seconds, taken again over those within a quarter period of it.
 
         One arrival would do for a robot that never stalls; on a loaded machine the one taken may be late by half a
         period, and every step after it would then sit next to the robot's messages instead of between them.
@@ -164,6 +166,11 @@ class RosRobot(Robot):
             return None
         angle = 2 * np.pi * (np.asarray(recent) % self.period) / self.period
         mean = np.arctan2(np.sin(angle).mean(), np.cos(angle).mean())
+        # Once more without the arrivals a quarter period or more away: a robot catching up after a stall publishes
+        # off its beat, and those would pull the mean.
+        near = angle[np.cos(angle - mean) > np.cos(np.pi / 2)]
+        if len(near):
+            mean = np.arctan2(np.sin(near).mean(), np.cos(near).mean())
         return float(mean % (2 * np.pi)) / (2 * np.pi) * self.period
 
     def _snapshot(self, topics: list[str]) -> dict[str, tuple[Any, float]] | None:
