@@ -312,20 +312,21 @@ def live_and_offline(model, log: Path, table: dict, truth: str, init: str | None
     return since_live, since_off
 
 
-def within_the_updates(model, out: dict, since_off: int) -> float:
+def within_the_updates(model, out: dict, since_off: int, stale_before: int) -> float:
     """The step by which the live node has done the updates with which offline recognition settled, give or take
     two steps of the updater thread's lag.
 
-    Offline, every row after the buffer holds `n_thre` updates p once. Live, the updater thread updates once on the
-    newest of the rows that came while it was busy: a thread that kept up (as on an unloaded 2-core machine) updated
-    at every row and the bound is `since_off + 2`; one slowed down by a loaded machine updated every `r` rows, and
-    needs `r` times the steps for the same updates. A node that lost rows, updated on wrong ones or stopped
-    updating settles later than that, or never.
+    Offline, every row after the buffer holds `n_thre` updates p once. Live, a stale step hands the updater no row
+    (`stale_before`: those before the live recognition), and the updater thread updates once on the newest of the
+    rows that came while it was busy: a thread that kept up (as on an unloaded 2-core machine) updated at every row
+    and the bound is `since_off + stale_before + 2`; one slowed down by a loaded machine updated every `r` rows, and
+    needs `r` times the rows for the same updates. A node that lost rows, updated on wrong ones or stopped updating
+    settles later than that, or never.
     """
     n_thre = model.config.online.n_thre
     rows = out["steps"] - out["stale"] - 1  # the rows the loop handed to the updater
     r = max(1.0, (rows - n_thre + 1) / max(out["pb_updates"], 1))
-    return since_off + 2 + max(since_off - n_thre + 1, 0) * (r - 1)
+    return since_off + stale_before + 2 + max(since_off - n_thre + 1, 0) * (r - 1)
 
 
 MONITOR_STEPS = 250
@@ -366,7 +367,7 @@ def test_monitor_recognises_the_grasped_object_from_the_topics(master, hand_mode
     held = np.all(np.isclose(pb, hand_model.class_pb("hammer"), atol=1e-6), axis=1)
     assert 5 <= held.sum() < len(held) - 10 and not held[-1], held.sum()
     since_live, since_off = live_and_offline(hand_model, log, table, "hammer", init="none")
-    bound = within_the_updates(hand_model, out, since_off)
+    bound = within_the_updates(hand_model, out, since_off, int(np.sum(table["stale"][1 : since_live + 2])))
     print(f"hammer recognised live after {since_live} steps, offline after {since_off} (bound {bound:.1f}, {out})")
     assert since_live <= bound, (since_live, since_off, bound, out)
 
