@@ -438,11 +438,25 @@ def _view_adaptation(view: str, model, episode, results, rep: Reporter) -> None:
         limits = {"_all": det.threshold, **det.thresholds}
         for i, row in enumerate(det.steps):
             scores_at[int(row)] = {"_all": det.distances[i], **{k: v[i] for k, v in det.per_signal.items()}}
+    from dpmpb.view import decoded_frames
+
+    frames = {name: f.read() for name, f in episode.frames.items()}
+    predicted = decoded_frames(model, {n: pred[:, slices[n]] for n in model.outputs})  # row t - 1 predicts step t
     for r in results:
         t = r.step
         prediction = {n: pred[t - 1, slices[n]] for n in states} if t > 0 else {}
         viewer.step(
-            t, t * 1.0, r.p, r.cls, r.distance, episode.x[t, : model.config.s_dim], prediction, scores_at.get(t), limits
+            t,
+            t * 1.0,
+            r.p,
+            r.cls,
+            r.distance,
+            episode.x[t, : model.config.s_dim],
+            prediction,
+            scores_at.get(t),
+            limits,
+            {n: f[t] for n, f in frames.items()},
+            {n: f[t - 1] for n, f in predicted.items()} if t > 0 else {},
         )
     _close_view(viewer, rep)
 
@@ -645,13 +659,15 @@ def collect(
     motion: Annotated[
         str,
         typer.Option(
-            help="Random motion: 'uniform' draws, 'hold' (draws held for random durations) or a bounded random 'walk'."
+            help="Random motion: 'uniform' draws, 'hold' (draws held for random durations), a bounded random 'walk' "
+            "or 'return' (uniform draws pulled back to where their sum started: for commands that change a target)."
         ),
     ] = "uniform",
     step: Annotated[
         float,
         typer.Option(
-            help="walk, keyboard, gamepad: step as a fraction of each range; hold: probability of a new draw per step."
+            help="walk, keyboard, gamepad: step as a fraction of each range; hold: probability of a new draw per step; "
+            "return: the pull back per step (1 / its time constant in steps)."
         ),
     ] = 0.1,
     teach: Annotated[
@@ -1113,9 +1129,9 @@ def ros_control(
     given = _parse_refs(ref, model.config)
     refs: dict = {}
 
-    def warm_up(first) -> None:  # compile now, not inside the first control period
-        refs.update(initial_refs(model.config, terms, first.s, given))
-        controller.step(None, first.s, refs=refs or None)
+    def warm_up(s_first) -> None:  # compile now, not inside the first control period
+        refs.update(initial_refs(model.config, terms, s_first, given))
+        controller.step(None, s_first, refs=refs or None)
         controller.reset()
 
     p = None if pb in (None, "current") or adapt else model.initial_pb(pb)
@@ -1183,6 +1199,7 @@ def ros_monitor(
         "distance": runner.background.distance,
         "pb": _floats(runner.background.p),
         "recognised_since": steps_to_recognize(classes, runner.background.cls) if classes else None,
+        "pb_updates": runner.background.updates,
         "log": str(log),
     }
     rep.info(f"episode recorded in {log} ({report.steps} steps)")
@@ -1196,9 +1213,10 @@ def ros_collect(
     condition: Annotated[str, typer.Option(help="Condition (class) of the recording.")],
     ros_config: RosConfigOpt = None,
     steps: StepsOpt = UNTIL_STOPPED,
-    motion: Annotated[str, typer.Option(help="Random motion: 'uniform', 'hold' or 'walk'.")] = "uniform",
+    motion: Annotated[str, typer.Option(help="Random motion: 'uniform', 'hold', 'walk' or 'return'.")] = "uniform",
     step: Annotated[
-        float, typer.Option(help="walk: step as a fraction of each range; hold: new-draw probability.")
+        float,
+        typer.Option(help="walk: step as a fraction of each range; hold: new-draw probability; return: pull back."),
     ] = 0.1,
     teach: Annotated[
         str | None,
@@ -1244,9 +1262,11 @@ def ros_sim(
     ros_config: RosConfigOpt = None,
     motion: Annotated[
         str | None,
-        typer.Option(help="Drive itself by random motion ('uniform', 'hold', 'walk') instead of following /cmd."),
+        typer.Option(
+            help="Drive itself by random motion ('uniform', 'hold', 'walk', 'return') instead of following /cmd."
+        ),
     ] = None,
-    step: Annotated[float, typer.Option(help="walk / hold parameter of the random motion.")] = 0.3,
+    step: Annotated[float, typer.Option(help="walk / hold / return parameter of the random motion.")] = 0.3,
     seed: Annotated[int, typer.Option(help="Seed of the environment and the random motion.")] = 0,
     steps: Annotated[int | None, typer.Option(help="Stop after this many steps (default: run until Ctrl-C).")] = None,
 ) -> None:

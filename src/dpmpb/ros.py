@@ -5,6 +5,8 @@ counting and episode log serve a ROS robot as they serve a simulated one:
 
 - `latest()` is the newest message of every state topic, read through the topic map; its stamp is the arrival time
   of the oldest of them (an observation is as old as its oldest part), so a topic that stops makes the step stale.
+  An image signal's topic (`sensor_msgs/Image`, `CompressedImage`) is decoded into the observation's frame, which
+  the run time encodes with the model's autoencoder.
 - `send(u)` publishes `u` on the command topics; in *listen* mode (`monitor`, teaching from a topic) nothing is
   published and `command()` reads back the newest command someone else sent.
 - the clock is ROS time; `wait_until` sleeps. In listen mode the loop's steps fall half a period after the robot's
@@ -27,6 +29,7 @@ import importlib
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -36,7 +39,11 @@ import numpy as np
 from dpmpb import rosmsg
 from dpmpb.config import Config, RosConfig
 from dpmpb.errors import DataError, RobotError
+from dpmpb.images import sensed_state
 from dpmpb.runtime import Observation, Robot, step_outputs
+
+PHASE_SPAN = 1.0
+"""Seconds of message arrivals a listening node takes the robot's phase from (`RosRobot.phase`)."""
 
 INSTALL = (
     "dpmpb ros needs ROS 1's Python packages (rospy). On Debian: apt-get install python3-rospy python3-rosmaster "
@@ -119,6 +126,8 @@ class RosRobot(Robot):
         self.listen = listen
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[Any, float]] = {}
+        self._arrivals: deque[float] = deque(maxlen=1000)
+        self._decoded: tuple[tuple, dict[str, np.ndarray]] = ((), {})
         watched = dict(self.topics.state_topics)
         if listen:
             watched.update(self.topics.command_topics)
@@ -137,8 +146,32 @@ class RosRobot(Robot):
         )
 
     def _receive(self, msg: Any, topic: str) -> None:
+        now = self.rospy.get_time()
         with self._lock:
-            self._latest[topic] = (msg, self.rospy.get_time())
+            self._latest[topic] = (msg, now)
+            self._arrivals.append(now)
+
+    def phase(self, span: float = PHASE_SPAN) -> float | None:
+        """When in its period (s, in `[0, period)`) the robot's messages arrive, or None before any.
+
+        The circular mean of the arrival times (mod the period) of every watched topic's messages over the last `span`
+        seconds, taken again over those within a quarter period of it.
+
+        One arrival would do for a robot that never stalls; on a loaded machine the one taken may be late by half a
+        period, and every step after it would then sit next to the robot's messages instead of between them.
+        """
+        with self._lock:
+            recent = [t for t in self._arrivals if t >= self.now() - span]
+        if not recent:
+            return None
+        angle = 2 * np.pi * (np.asarray(recent) % self.period) / self.period
+        mean = np.arctan2(np.sin(angle).mean(), np.cos(angle).mean())
+        # Once more without the arrivals a quarter period or more away: a robot catching up after a stall publishes
+        # off its beat, and those would pull the mean.
+        near = angle[np.cos(angle - mean) > np.cos(np.pi / 2)]
+        if len(near):
+            mean = np.arctan2(np.sin(near).mean(), np.cos(near).mean())
+        return float(mean % (2 * np.pi)) / (2 * np.pi) * self.period
 
     def _snapshot(self, topics: list[str]) -> dict[str, tuple[Any, float]] | None:
         with self._lock:
@@ -149,16 +182,20 @@ class RosRobot(Robot):
     def wait_ready(self, timeout: float = 30.0) -> None:
         """Block until every topic has a message and every command topic a subscriber.
 
-        In listen mode then wait half a period (see the module docstring). Raises a `RobotError` naming what did not
-        come.
+        In listen mode then wait until half a period after the instant in its period at which the robot's messages
+        usually arrive (`phase`; see the module docstring). Raises a `RobotError` naming what did not come.
         """
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             got = self._snapshot(self.watched)
             listeners = all(p.get_num_connections() > 0 for p in self._pubs.values())
             if got is not None and listeners:
-                if self.listen:  # the next instant half a period after the robot's newest message
-                    target = max(stamp for _, stamp in got.values()) + self.period / 2
+                if self.listen:  # the next instant half a period after the robot's messages, as they usually come
+                    heard = self.now() - self._arrivals[0]
+                    if heard < PHASE_SPAN:  # just started: a span of arrivals to take their phase from
+                        time.sleep(PHASE_SPAN - heard)
+                    phase = self.phase()
+                    target = math.floor(self.now() / self.period) * self.period + phase + self.period / 2
                     target += max(0, math.ceil((self.now() - target) / self.period)) * self.period
                     self.wait_until(target)
                 return
@@ -182,12 +219,29 @@ class RosRobot(Robot):
             raise RobotError(str(err)) from None
 
     def latest(self) -> Observation | None:
-        """The newest state (stamp: arrival of its oldest part), or None until every state topic has spoken."""
+        """The newest state (stamp: arrival of its oldest part), or None until every state topic has spoken.
+
+        Image topics' messages are decoded into `Observation.frames` under their signals' camera keys (the run time
+        encodes them); a message already decoded is not decoded again.
+        """
         got = self._snapshot(list(self.topics.state_topics))
         if got is None:
             return None
         s = self._read(self.topics.state, got)
-        return Observation(s, min(stamp for _, stamp in got.values()))
+        frames = {}
+        if self.topics.images:
+            msgs = tuple(got[e.topic][0] for e in self.topics.images.values())
+            done = self._decoded[0]
+            if len(msgs) != len(done) or any(a is not b for a, b in zip(msgs, done, strict=True)):
+                self._decoded = (msgs, self._read_frames(got))
+            frames = self._decoded[1]
+        return Observation(s, min(stamp for _, stamp in got.values()), frames=frames)
+
+    def _read_frames(self, got: dict[str, tuple[Any, float]]) -> dict[str, np.ndarray]:
+        try:
+            return self.topics.frames({t: m for t, (m, _) in got.items()})
+        except DataError as err:  # an encoding we do not read, a truncated image
+            raise RobotError(str(err)) from None
 
     def command(self) -> np.ndarray | None:
         """Listen mode: the newest command someone else sent, `(U,)`, or None before the first one."""
@@ -289,14 +343,15 @@ def run(
     listen: bool = False,
     on_step: Callable[[int, dict, Any], None] | None = None,
     ready_timeout: float = 30.0,
-    warm_up: Callable[[Observation], None] | None = None,
+    warm_up: Callable[[np.ndarray], None] | None = None,
 ):
     """Run the run time's loop as a ROS node for `steps` periods (or until Ctrl-C / SIGINT).
 
     Returns (runner, report, the time the master went away or None).
 
     `listen`: publish no command; with no `policy` the newest command on the command topics is recorded as `u`.
-    `warm_up(first observation)` runs once every topic has spoken, before the first period (compile the controller).
+    `warm_up(s)` runs once every topic has spoken, before the first period (compile the controller), with the first
+    sensed state `s` `(S,)` (image signals' frames encoded by the model's autoencoders).
     `on_step(k, extra, runner)` after every step. The episode log is rewritten every `ros.flush_every` steps and at
     the end, whatever ends the run.
     """
@@ -354,9 +409,12 @@ def run(
         )
         robot.wait_ready(ready_timeout)
         first = robot.latest()
-        runner.warm_up(first.s)
+        s_first = first.s  # the sensed state: with image signals, their frames encoded (NaN without a model)
+        if config.images:
+            s_first = sensed_state(config, first.s, first.frames, runner.autoencoders)[0]
+        runner.warm_up(s_first)
         if warm_up is not None:
-            warm_up(first)
+            warm_up(s_first)
         if listen:  # compiling took a while: meet the robot's period in its middle again
             robot.wait_ready(ready_timeout)
         report = runner.run(steps)
@@ -393,32 +451,36 @@ def simulate(
 
     Without `motion` (lockstep, like a simulator stepped by its controller) every message on the first command topic
     advances the environment one step with that command, and the new state is published at once. With `motion`
-    (`uniform`, `hold`, `walk`: `dpmpb.collect.random_motion`) it drives itself once a period: it publishes the
-    state, then the command it draws on the command topics (as a teleoperated robot's command topic shows it), then
-    steps, so a listener reads each state with the command that follows it. Ends after `steps` steps or on
-    Ctrl-C / shutdown; returns the steps simulated.
+    (`uniform`, `hold`, `walk`, `return`: `dpmpb.collect.random_motion`) it drives itself once a period: it
+    publishes the state, then the command it draws on the command topics (as a teleoperated robot's command topic
+    shows it), then steps, so a listener reads each state with the command that follows it. A robot with a camera
+    (image signals in the config) publishes each observation's frame on the image signals' topics with its state.
+    Ends after `steps` steps or on Ctrl-C / shutdown; returns the steps simulated.
     """
     from dpmpb.collect import random_motion
-    from dpmpb.runtime import GymRobot, resolve_env
+    from dpmpb.runtime import GymRobot, resolve_robot_env
 
     rospy = init_node(node_name)
     topics = rosmsg.TopicMap(config)
-    robot = GymRobot(resolve_env(entry, condition), config)
+    robot = GymRobot(resolve_robot_env(entry, condition, config), config)
     obs = robot.reset(seed=seed)
     lock = threading.Lock()
     state_pubs = {t: rospy.Publisher(t, message_class(m.name), queue_size=1) for t, m in topics.state_topics.items()}
     command_pubs = {}
     count = [0]
 
-    def publish_state(s: np.ndarray) -> None:
-        for topic, msg in topics.state_messages(s, new_message, rospy.get_time()).items():
+    def publish_state(o: Observation) -> None:
+        """The observation's numeric states and (a camera robot) its frames, on the state topics."""
+        now = rospy.get_time()
+        messages = topics.state_messages(o.s, new_message, now) | topics.image_messages(o.frames, new_message, now)
+        for topic, msg in messages.items():
             state_pubs[topic].publish(msg)
 
-    def advance(u: np.ndarray) -> np.ndarray:
+    def advance(u: np.ndarray) -> Observation:
         robot.send(np.clip(u, *_bounds(config)))
         robot.wait_until(robot.now() + robot.period)
         count[0] += 1
-        return robot.latest().s
+        return robot.latest()
 
     try:
         if motion is None:
@@ -447,7 +509,7 @@ def simulate(
             while not rospy.is_shutdown() and (steps is None or count[0] < steps):
                 if count[0] == 0:
                     with lock:
-                        publish_state(obs.s)
+                        publish_state(obs)
                 time.sleep(0.1 if count[0] == 0 else 0.05)
             for sub in subs:
                 sub.unregister()
@@ -456,15 +518,14 @@ def simulate(
                 t: rospy.Publisher(t, message_class(m.name), queue_size=1) for t, m in topics.command_topics.items()
             }
             policy = random_motion(config, motion, step, seed + 1000)
-            s = obs.s
             tick = rospy.get_time()
             k = 0
             while not rospy.is_shutdown() and (steps is None or k < steps):
-                publish_state(s)
-                u = policy(s, k)
+                publish_state(obs)
+                u = policy(obs.s, k)
                 for topic, msg in topics.command_messages(u, new_message, rospy.get_time()).items():
                     command_pubs[topic].publish(msg)
-                s = advance(u)
+                obs = advance(u)
                 k += 1
                 tick += topics.period
                 time.sleep(max(0.0, tick - rospy.get_time()))
