@@ -35,9 +35,9 @@ import numpy as np
 
 from dpmpb.control import Controller
 from dpmpb.data import Dataset, Episode, encode_frames
-from dpmpb.experiments.balance import _r2
 from dpmpb.experiments.common import (
     Experiment,
+    affine_r2,
     between_neighbours,
     collect_conditions,
     fmt,
@@ -45,6 +45,7 @@ from dpmpb.experiments.common import (
     online_recognition,
     orderings_text,
     paired_sign_test,
+    pb_along,
     pb_grouping,
     pb_map,
     pooled_sign_test,
@@ -136,9 +137,9 @@ def pb_axes(pb: np.ndarray, labels: Sequence[str], seed: int) -> dict:
     same R^2 with the conditions' labels permuted over the episodes (a PB that ignored the condition).
     """
     y = np.stack([condition_axes(c) for c in labels])
-    observed = _r2(y, pb)
+    observed = affine_r2(y, pb)
     rng = np.random.default_rng([seed, SHUFFLES])
-    shuffled = np.stack([_r2(y[rng.permutation(len(y))], pb) for _ in range(SHUFFLES)])
+    shuffled = np.stack([affine_r2(y[rng.permutation(len(y))], pb) for _ in range(SHUFFLES)])
     return {
         "in_sample": dict(zip(AXES, observed.tolist(), strict=True)),
         "shuffled_mean": dict(zip(AXES, shuffled.mean(0).tolist(), strict=True)),
@@ -394,16 +395,7 @@ def decide(exp: Experiment, model: Model) -> None:
     pb_grouping(exp, model, "condition")
     axes = r["pb_axes"]
     for axis, what in (("camera", "the camera shift (c1, c2, c3)"), ("joints", "the joint offset (j0, j1)")):
-        got, chance, p = axes["in_sample"][axis], axes["shuffled_p95"][axis], axes["shuffled_p"][axis]
-        exp.ordering(
-            f"pb_along_{axis}",
-            f"PB is organised along {what}: an affine map from p_k recovers it",
-            got > 0.5 and got > chance + 0.3 and p < 0.05,
-            got,
-            chance,
-            f"in-sample R^2 > 0.5 and > the 95th percentile of {SHUFFLES} shuffled labels + 0.3, permutation test",
-            p,
-        )
+        pb_along(exp, axes, axis, what, SHUFFLES)
     recognition(exp, r, len(model.classes))
     trials = r["grasping"]["trials"]
     for measure, outcomes in MEASURES.items():

@@ -24,12 +24,15 @@ import numpy as np
 from dpmpb.control import Controller
 from dpmpb.experiments.common import (
     Experiment,
+    affine,
+    affine_r2,
     between_neighbours,
     fmt,
     learn,
     network_text,
     orderings_text,
     paired_sign_test,
+    pb_along,
     pb_grouping,
     pooled_sign_test,
     recognition,
@@ -105,17 +108,6 @@ def posture_of(name: str) -> np.ndarray:
     return np.array([c.spine_pitch, c.ankle_offset])
 
 
-def _affine(x_fit: np.ndarray, y_fit: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Predictions at `x` of the least-squares affine map from `x_fit` `(K, P)` to `y_fit` `(K, ...)`."""
-    coef, *_ = np.linalg.lstsq(np.column_stack([x_fit, np.ones(len(x_fit))]), y_fit, rcond=None)
-    return np.column_stack([x, np.ones(len(x))]) @ coef
-
-
-def _r2(y: np.ndarray, pb: np.ndarray) -> np.ndarray:
-    """In-sample R^2 per column of `y` `(K, 2)` of the affine map from `pb` `(K, P)`."""
-    return 1.0 - ((y - _affine(pb, y, pb)) ** 2).sum(0) / ((y - y.mean(0)) ** 2).sum(0)
-
-
 def posture_axes(pb: np.ndarray, labels: list[str], seed: int = 0) -> dict:
     """How well affine maps from the p_k recover spine pitch and ankle offset (R^2 per axis).
 
@@ -133,14 +125,14 @@ def posture_axes(pb: np.ndarray, labels: list[str], seed: int = 0) -> dict:
     err = np.zeros_like(y)
     for c in dict.fromkeys(labels):
         held = lab == c
-        err[held] = y[held] - _affine(pb[~held], y[~held], pb[held])
+        err[held] = y[held] - affine(pb[~held], y[~held], pb[held])
     rng = np.random.default_rng(seed)
-    shuffled = np.stack([_r2(y[rng.permutation(len(y))], pb) for _ in range(SHUFFLES)])
-    observed = _r2(y, pb)
+    shuffled = np.stack([affine_r2(y[rng.permutation(len(y))], pb) for _ in range(SHUFFLES)])
+    observed = affine_r2(y, pb)
     rows = [np.flatnonzero(y[:, 1] == ao) for ao in np.unique(y[:, 1])]
 
     def within(sp: np.ndarray) -> float:
-        res = sum(((sp[r] - _affine(pb[r], sp[r], pb[r])) ** 2).sum() for r in rows)
+        res = sum(((sp[r] - affine(pb[r], sp[r], pb[r])) ** 2).sum() for r in rows)
         return float(1.0 - res / sum(((sp[r] - sp[r].mean()) ** 2).sum() for r in rows))
 
     def permuted_within() -> np.ndarray:
@@ -157,7 +149,7 @@ def posture_axes(pb: np.ndarray, labels: list[str], seed: int = 0) -> dict:
     return {
         "in_sample": dict(zip(names, observed.tolist(), strict=True)),
         "shuffled_p": dict(zip(names, ((1 + (shuffled >= observed).sum(0)) / (1 + SHUFFLES)).tolist(), strict=True)),
-        "standing_zmp": float(_r2(zs, pb)[0]),
+        "standing_zmp": float(affine_r2(zs, pb)[0]),
         "left_out": dict(zip(names, (1.0 - (err**2).sum(0) / ((y - y.mean(0)) ** 2).sum(0)).tolist(), strict=True)),
         "shuffled_mean": dict(zip(names, shuffled.mean(0).tolist(), strict=True)),
         "shuffled_p95": dict(zip(names, np.percentile(shuffled, 95, axis=0).tolist(), strict=True)),
@@ -455,18 +447,8 @@ def decide(exp: Experiment, model: Model) -> None:
         f"train.keep whatever its L_n, here {fmt(r['losses'].get('z'))})",
     )
     pb_grouping(exp, model, "posture")
-    axes = r["pb_axes"]
     for axis in ("spine_pitch", "ankle_offset"):
-        got, chance, p = axes["in_sample"][axis], axes["shuffled_p95"][axis], axes["shuffled_p"][axis]
-        exp.ordering(
-            f"pb_along_{axis}",
-            f"PB is organised along {axis.replace('_', ' ')}: an affine map from p_k recovers it",
-            got > 0.5 and got > chance + 0.3 and p < 0.05,
-            got,
-            chance,
-            f"in-sample R^2 > 0.5 and > the 95th percentile of {SHUFFLES} shuffled labels + 0.3, permutation test",
-            p,
-        )
+        pb_along(exp, r["pb_axes"], axis, axis.replace("_", " "), SHUFFLES)
     recognition(exp, r, len(model.classes))
     e, per_push = r["e_z"], r["e_z_per_push"]
     ours = per_push["dpmpb"]

@@ -25,6 +25,7 @@ from dpmpb.config import Config
 from dpmpb.control import Controller
 from dpmpb.experiments.common import (
     Experiment,
+    affine_r2,
     between_neighbours,
     fmt,
     learn,
@@ -90,15 +91,9 @@ def material_axes(pb: np.ndarray, labels: list[str], seed: int = 0) -> dict[str,
     """
     mats = [cloth.MATERIALS[c] for c in labels]
     y = np.column_stack([[m.foam == "hard" for m in mats], [m.sheets for m in mats]]).astype(float)
-    a = np.column_stack([pb, np.ones(len(pb))])
-
-    def r2(target: np.ndarray) -> np.ndarray:
-        coef, *_ = np.linalg.lstsq(a, target, rcond=None)
-        return 1.0 - ((target - a @ coef) ** 2).sum(0) / ((target - target.mean(0)) ** 2).sum(0)
-
     rng = np.random.default_rng(seed)
-    observed = r2(y)
-    shuffled = np.stack([r2(y[rng.permutation(len(y))]) for _ in range(SHUFFLES)])
+    observed = affine_r2(y, pb)
+    shuffled = np.stack([affine_r2(y[rng.permutation(len(y))], pb) for _ in range(SHUFFLES)])
     names = ("hardness", "thickness")
     return {
         "r2": dict(zip(names, observed.tolist(), strict=True)),

@@ -365,6 +365,35 @@ SHUFFLES = 1000
 """Label permutations of the permutation tests (`pb_grouping`)."""
 
 
+def affine(x_fit: np.ndarray, y_fit: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Predictions at `x` of the least-squares affine map from `x_fit` `(K, P)` to `y_fit` `(K, ...)`."""
+    coef, *_ = np.linalg.lstsq(np.column_stack([x_fit, np.ones(len(x_fit))]), y_fit, rcond=None)
+    return np.column_stack([x, np.ones(len(x))]) @ coef
+
+
+def affine_r2(y: np.ndarray, pb: np.ndarray) -> np.ndarray:
+    """In-sample R^2 per column of `y` `(K, A)` of the affine map from `pb` `(K, P)` (PB laid out along an axis)."""
+    return 1.0 - ((y - affine(pb, y, pb)) ** 2).sum(0) / ((y - y.mean(0)) ** 2).sum(0)
+
+
+def pb_along(exp: Experiment, axes: dict, axis: str, what: str, shuffles: int) -> bool:
+    """The ordering "PB is organised along `what`" from `axes` (`in_sample`, `shuffled_p95`, `shuffled_p` per axis).
+
+    Holds when the in-sample R^2 is above 0.5, above the 95th percentile of `shuffles` label permutations by 0.3, and
+    its permutation p-value below 0.05.
+    """
+    got, chance, p = axes["in_sample"][axis], axes["shuffled_p95"][axis], axes["shuffled_p"][axis]
+    return exp.ordering(
+        f"pb_along_{axis}",
+        f"PB is organised along {what}: an affine map from p_k recovers it",
+        got > 0.5 and got > chance + 0.3 and p < 0.05,
+        got,
+        chance,
+        f"in-sample R^2 > 0.5 and > the 95th percentile of {shuffles} shuffled labels + 0.3, permutation test",
+        p,
+    )
+
+
 def pb_grouping(exp: Experiment, model: Model, what: str) -> bool:
     """The ordering "PB groups the p_k by condition": the silhouette against the same p_k with shuffled labels.
 
