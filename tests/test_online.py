@@ -9,9 +9,18 @@ import pytest
 from dpmpb import pbspace, synthetic
 from dpmpb.config import ObjectiveTerm
 from dpmpb.data import Dataset, Episode
-from dpmpb.errors import ConfigError
+from dpmpb.errors import ConfigError, DataError
 from dpmpb.model import make_layout
-from dpmpb.online import OnlinePBUpdater, _update, own_rollout, prediction_loss, steps_to_recognize
+from dpmpb.online import (
+    FIT_BATCH,
+    OnlinePBUpdater,
+    _update,
+    fit_episode_pbs,
+    fit_pb,
+    own_rollout,
+    prediction_loss,
+    steps_to_recognize,
+)
 from dpmpb.trainer import train
 
 
@@ -61,6 +70,25 @@ def test_a_switch_of_condition_moves_the_recognised_class(syn_model, first, seco
     steps = steps_to_recognize(classes, second, since=250)
     print(f"{first} -> {second}: recognised {steps} steps after the switch")
     assert steps is not None and steps <= 2 * syn_model.config.online.n_max
+
+
+def test_each_episode_gets_the_p_that_fitting_it_alone_gives(syn_model, held_out):
+    """`fit_episode_pbs` (the anomaly calibration's p per episode) is `fit_pb` per episode in one call: the same p at
+    the full batch; at its default batch of 64 windows within 2% of the spread of the p_k, and as good a fit."""
+    episodes = [Episode(f"{name}/{i}", name, x) for i, (name, x) in enumerate(held_out[::6])]
+    alone = np.stack([fit_pb(syn_model, Dataset([e]))[0] for e in episodes])
+    np.testing.assert_allclose(fit_episode_pbs(syn_model, episodes, batch=FIT_BATCH), alone, atol=1e-5)
+    quick = fit_episode_pbs(syn_model, episodes)
+    spread = np.linalg.norm(syn_model.pb - syn_model.pb.mean(0), axis=1).mean()
+    assert np.abs(quick - alone).max() < 0.02 * spread, (quick, alone, spread)
+    for e, p, q in zip(episodes, alone, quick, strict=True):
+        assert prediction_loss(syn_model, e, q) < 1.01 * prediction_loss(syn_model, e, p)
+
+
+def test_an_episode_without_a_window_has_no_p_of_its_own(syn_model, held_out):
+    short = Episode("m1/short", "m1", held_out[0][1][:5])
+    with pytest.raises(DataError, match=r"'m1/short' \(5 steps\) has no window"):
+        fit_episode_pbs(syn_model, [Episode("m1/long", "m1", held_out[0][1]), short])
 
 
 def test_buffer_and_thresholds(syn_model):

@@ -595,14 +595,13 @@ def calibrate(
 ) -> None:
     """Recalibrate the Anomaly Detector on given normal episodes (each with a p fitted to it)."""
     from dpmpb.anomaly import AnomalyDetector
-    from dpmpb.data import Dataset
     from dpmpb.modelfile import load_model, save_model
-    from dpmpb.online import fit_pb
+    from dpmpb.online import fit_episode_pbs
 
     model = load_model(model_path)
     cfg = model.config.anomaly.model_copy(update={} if sigma is None else {"sigma": sigma})
     eps = _episodes(episodes, model)
-    pbs = [fit_pb(model, Dataset([e]))[0] for e in eps]
+    pbs = list(fit_episode_pbs(model, eps))
     detector = AnomalyDetector.calibrate(model, eps, pbs, cfg)
     detector.store()
     model.report["anomaly_calibration"] = f"{len(eps)} given episodes, each with a fitted p"

@@ -48,6 +48,9 @@ from dpmpb.objectives import Refs, Rollout, TermsObjective, objective_from_terms
 from dpmpb.windows import dataset_windows, gather, window_index
 
 FIT_BATCH = 512
+EPISODE_FIT_BATCH = 64
+"""Windows per step when each episode gets its own p (`fit_episode_pbs`: the anomaly calibration's p per validation
+episode). A 64-window batch fits what the full batch fits (tests/test_online.py) at a quarter of the work or less."""
 
 RolloutTerm = Callable[[jax.Array, jax.Array | None], jax.Array]
 """An extra update-loss term: f(predicted outputs `(T, N_out)`, variances or None) -> scalar, where the prediction is
@@ -55,8 +58,7 @@ the model's own rollout over a buffer window from its first row (controls fed ba
 
 
 # -- offline fitting ---------------------------------------------------------------------------------------
-@functools.partial(jax.jit, static_argnames=("layout", "n_burn", "width", "burn_loss"))
-def _fit_loop(params, layout, x, index, rows, p0, lr, n_burn, width, burn_loss):
+def _fit_core(params, layout, x, index, rows, p0, lr, n_burn, width, burn_loss):
     opt = optax.adam(lr)
 
     def loss(p, r):
@@ -73,6 +75,27 @@ def _fit_loop(params, layout, x, index, rows, p0, lr, n_burn, width, burn_loss):
     return p, values
 
 
+_fit_loop = jax.jit(_fit_core, static_argnames=("layout", "n_burn", "width", "burn_loss"))
+
+
+@functools.partial(jax.jit, static_argnames=("layout", "n_burn", "width", "burn_loss"))
+def _fit_each(params, layout, x, index, rows, p0, lr, n_burn, width, burn_loss):
+    """`_fit_core` for several p at once: `rows` `(K, epochs, B)` and `p0` `(K, P)`, one fit per leading row."""
+    return jax.vmap(lambda r, p: _fit_core(params, layout, x, index, r, p, lr, n_burn, width, burn_loss))(rows, p0)
+
+
+def _initial_pb(model: Model, init: str | np.ndarray | None) -> np.ndarray:
+    init = model.config.online.init if init is None else init
+    return model.initial_pb(init) if isinstance(init, str) else np.asarray(init)
+
+
+def _fit_call(fit, model: Model, x, index, rows, p0, lr: float):
+    """`_fit_loop` or `_fit_each` on the model's weights and training window."""
+    t = model.config.train
+    args = (jnp.asarray(x), jnp.asarray(index), jnp.asarray(rows), jnp.asarray(p0, jnp.float32), jnp.float32(lr))
+    return fit(model.params, model.layout, *args, t.n_burn, t.n_burn + t.n_step + 1, t.burn_loss)
+
+
 def fit_pb(
     model: Model,
     dataset: Dataset,
@@ -87,26 +110,44 @@ def fit_pb(
     """
     cfg = model.config
     epochs = epochs or cfg.online.fit_epochs
-    width = cfg.train.n_burn + cfg.train.n_step + 1
     x, index = dataset_windows(dataset, model.normalizer, cfg)
     rng = np.random.default_rng(seed)
     batch = min(len(index), FIT_BATCH)
     rows = np.stack([rng.permutation(len(index))[:batch] for _ in range(epochs)]).astype(np.int32)
-    init = cfg.online.init if init is None else init
-    p0 = model.initial_pb(init) if isinstance(init, str) else np.asarray(init)
-    p, values = _fit_loop(
-        model.params,
-        model.layout,
-        jnp.asarray(x),
-        jnp.asarray(index),
-        jnp.asarray(rows),
-        jnp.asarray(p0, jnp.float32),
-        jnp.float32(lr),
-        cfg.train.n_burn,
-        width,
-        cfg.train.burn_loss,
-    )
+    p, values = _fit_call(_fit_loop, model, x, index, rows, _initial_pb(model, init), lr)
     return np.asarray(p), np.asarray(values)
+
+
+def fit_episode_pbs(
+    model: Model,
+    episodes: list[Episode],
+    epochs: int | None = None,
+    lr: float = 0.01,
+    batch: int = EPISODE_FIT_BATCH,
+    seed: int = 0,
+) -> np.ndarray:
+    """One p per episode, each fitted to its own episode's windows with W frozen: `(len(episodes), P)`.
+
+    What `fit_pb` does for a dataset of one episode, for all of them in one compiled call (Adam from online.init,
+    `epochs` steps), with `batch` windows of the episode per step (all of them when it has fewer).
+    """
+    cfg = model.config
+    epochs = epochs or cfg.online.fit_epochs
+    width = cfg.train.n_burn + cfg.train.n_step + 1
+    x, index = dataset_windows(Dataset(list(episodes)), model.normalizer, cfg)
+    own = [np.flatnonzero(index[:, 0] == k) for k in range(len(episodes))]
+    for e, rows in zip(episodes, own, strict=True):
+        if not len(rows):
+            raise DataError(
+                f"episode {e.name!r} ({len(e)} steps) has no window of {width} rows (n_burn + n_step + 1) free of "
+                "disturbed rows: it cannot have a p of its own; leave it out or record it longer"
+            )
+    b = min(batch, min(len(rows) for rows in own))
+    rng = np.random.default_rng(seed)
+    rows = np.stack([np.stack([rng.permutation(r)[:b] for _ in range(epochs)]) for r in own]).astype(np.int32)
+    p0 = _initial_pb(model, None)
+    p0 = np.broadcast_to(p0, (len(episodes), len(p0)))
+    return np.asarray(_fit_call(_fit_each, model, x, index, rows, p0, lr)[0])
 
 
 @functools.partial(jax.jit, static_argnames=("layout", "n_burn", "width"))

@@ -35,7 +35,7 @@ from dpmpb.errors import DpmpbError
 from dpmpb.losses import batch_loss, persistence_mse
 from dpmpb.model import Model, make_layout
 from dpmpb.network import Layout, Params
-from dpmpb.online import fit_pb
+from dpmpb.online import fit_episode_pbs
 from dpmpb.progress import Reporter
 from dpmpb.windows import dataset_windows, gather, window_index
 
@@ -495,7 +495,7 @@ def calibrate_anomaly(model: Model, dataset: Dataset) -> tuple[AnomalyDetector, 
     val = set(model.report.get("validation_episodes", []))
     held_out = [e for e in dataset.episodes if e.name in val]
     if held_out:
-        pbs = [fit_pb(model, Dataset([e]))[0] for e in held_out]
+        pbs = list(fit_episode_pbs(model, held_out))
         detector = AnomalyDetector.calibrate(model, held_out, pbs)
         return detector, f"{len(held_out)} validation episodes, each with a fitted p"
     by_name = dict(zip(model.episodes, model.pb, strict=True))
