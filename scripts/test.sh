@@ -37,4 +37,7 @@ else
 fi
 ruff check .
 ruff format --check .
-python -m pytest -q "$@"
+# The tests run in parallel, one worker per core (at most 4: each worker trains its own session models), a test file
+# to a worker so that a module's fixtures are built once; DPMPB_TEST_WORKERS=0 runs them in this process.
+workers=${DPMPB_TEST_WORKERS:-$(python -c 'import os; print(min(4, len(os.sched_getaffinity(0))))')}
+python -m pytest -q -n "$workers" --dist loadfile --durations=25 "$@"
