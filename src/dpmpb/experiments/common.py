@@ -620,6 +620,15 @@ def network_text(r: dict[str, Any], paper_losses: str, paper_final_loss: str = "
     )
 
 
+def network_rows(r: dict[str, Any], structure: str, losses: str, final_loss: str) -> list[tuple[str, str, str]]:
+    """The headline table's rows on the trained network (structure, L_n, final loss), beside the paper's figures."""
+    return [
+        ("structure", r["structure"], structure),
+        ("L_n: " + ", ".join(r["losses"]), ", ".join(f"{v:.3f}" for v in r["losses"].values()), losses),
+        ("final training loss", fmt(r["final_loss"]), final_loss),
+    ]
+
+
 def fmt(v: Any, digits: int = 3) -> str:
     """A figure for the report table."""
     if v is None:

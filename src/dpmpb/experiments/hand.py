@@ -28,6 +28,7 @@ from dpmpb.experiments.common import (
     between_neighbours,
     fmt,
     learn,
+    network_rows,
     network_text,
     orderings_text,
     paired_sign_test,
@@ -331,13 +332,7 @@ def run(exp: Experiment, size: Sizes | None = None) -> None:
     exp.write(
         "Flexible hand: grasped-object recognition, contact detection, grasp keeping",
         [
-            ("structure", r["structure"], "STM"),
-            (
-                "L_n: " + ", ".join(r["losses"]),
-                ", ".join(f"{v:.3f}" for v in r["losses"].values()),
-                "0.093, 0.184, 0.212, 0.036, 0.468",
-            ),
-            ("final training loss", fmt(r["final_loss"]), "0.014"),
+            *network_rows(r, "STM", "0.093, 0.184, 0.212, 0.036, 0.468", "0.014"),
             (
                 "training data",
                 f"{size.episodes * len(conditions)} episodes ({r['train_episodes']} trained, the rest for "

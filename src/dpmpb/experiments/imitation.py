@@ -33,6 +33,7 @@ from dpmpb.experiments.common import (
     Experiment,
     collect_conditions,
     fmt,
+    network_rows,
     network_text,
     orderings_text,
     paired_sign_test,
@@ -429,13 +430,7 @@ def run(exp: Experiment, size: Sizes | None = None) -> None:
     exp.write(
         "Imitation with motion style: the musculoskeletal arm closing a box, PB moved toward a faster style",
         [
-            ("structure", r["structure"], "CTM"),
-            (
-                "L_n: " + ", ".join(r["losses"]),
-                ", ".join(f"{v:.3f}" for v in r["losses"].values()),
-                "0.067, 0.050, 0.013",
-            ),
-            ("final training loss", fmt(r["final_loss"]), "0.017"),
+            *network_rows(r, "CTM", "0.067, 0.050, 0.013", "0.017"),
             (
                 "training data",
                 f"{size.episodes * len(musclearm.CONDITIONS)} demonstrations ({r['train_episodes']} trained), "
