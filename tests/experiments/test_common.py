@@ -140,3 +140,19 @@ def test_the_cli_takes_several_seeds_after_one_flag():
         "--quick",
     ]
     assert _expand_seeds(["--seeds", "3,4"]) == ["--seeds", "3", "--seeds", "4"]
+
+
+def test_the_headline_ends_with_how_many_claimed_orderings_hold(tmp_path):
+    exp = Experiment("hand", tmp_path / "run", seed=3)
+    exp.ordering("a", "A beats B", True, 1.0, 2.0, "compared", None)
+    exp.ordering("b", "A beats C", False, 1.0, 0.5, "compared", None)
+    exp.write("title", [("figure", "1", "2")])
+    assert (
+        "| figure | 1 | 2 |\n| orderings the paper claims that hold | 1 of 2 |  |"
+        in (exp.out / "report.md").read_text()
+    )
+    assert exp.results["headline"][-1] == {
+        "figure": "orderings the paper claims that hold",
+        "value": "1 of 2",
+        "paper": "",
+    }

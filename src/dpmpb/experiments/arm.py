@@ -516,11 +516,6 @@ def report(exp: Experiment, model: Model, size: Sizes) -> None:
                 f"{rg['succeeded']} / {rg['rotated']} / {rg['failed']} ({rg['touched']})",
                 "very low success, most never touch",
             ),
-            (
-                "orderings the paper claims that hold",
-                f"{sum(o['holds'] for o in r['orderings'].values())} of {len(r['orderings'])}",
-                "",
-            ),
         ],
     )
 

@@ -425,11 +425,6 @@ def run(exp: Experiment, size: Sizes | None = None, hold: float = HOLD, push_eve
                 f"{fmt(e['dpmpb_centroid'])} / {fmt(e['dpmpb_wrong_p'])}",
                 "",
             ),
-            (
-                "orderings the paper claims that hold",
-                f"{sum(o['holds'] for o in r['orderings'].values())} of {len(r['orderings'])}",
-                "",
-            ),
         ],
     )
 

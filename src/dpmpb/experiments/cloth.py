@@ -451,11 +451,6 @@ def run(exp: Experiment, size: Sizes | None = None) -> None:
                 " / ".join(fmt(means[m]["pixel_min"]) for m in METHODS),
                 "",
             ),
-            (
-                "orderings the paper claims that hold",
-                f"{sum(o['holds'] for o in r['orderings'].values())} of {len(r['orderings'])}",
-                "",
-            ),
         ],
     )
 

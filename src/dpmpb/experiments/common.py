@@ -232,8 +232,13 @@ class Experiment:
     def write(self, title: str, headline: Sequence[tuple[str, str, str]]) -> None:
         """Write `report.md` and `results.json`.
 
-        `headline`: (figure, value, the paper's) rows of the table at the top of the report.
+        `headline`: (figure, value, the paper's) rows of the table at the top of the report; a last row counts the
+        claimed orderings that hold.
         """
+        ords = self.results.get("orderings", {})
+        if ords:
+            held = f"{sum(o['holds'] for o in ords.values())} of {len(ords)}"
+            headline = [*headline, ("orderings the paper claims that hold", held, "")]
         self.results["seconds"] = round(time.perf_counter() - self.started, 1)
         self.results["quick"] = self.quick
         self.results["headline"] = [{"figure": a, "value": b, "paper": c} for a, b, c in headline]

@@ -366,11 +366,6 @@ def run(exp: Experiment, size: Sizes | None = None) -> None:
                 (f"  {c}: with / without", f"{fmt(v['loss_with'])} / {fmt(v['loss_without'])}", "")
                 for c, v in r["grasp_per_object"].items()
             ),
-            (
-                "orderings the paper claims that hold",
-                f"{sum(o['holds'] for o in r['orderings'].values())} of {len(r['orderings'])}",
-                "",
-            ),
         ],
     )
 

@@ -462,11 +462,6 @@ def run(exp: Experiment, size: Sizes | None = None) -> None:
                 "moves toward faster motion",
             ),
             ("least cosine of two poses' PB moves", fmt(r["direction_cosine_min"]), "the same direction"),
-            (
-                "orderings the paper claims that hold",
-                f"{sum(o['holds'] for o in r['orderings'].values())} of {len(r['orderings'])}",
-                "",
-            ),
         ],
     )
 
