@@ -32,3 +32,31 @@ def test_rgb_array_shows_the_robot_and_follows_the_motion(module, condition, sha
     env.close()
     env.close()  # twice is harmless
     assert module.make(condition).render() is None  # no render_mode: nothing rendered
+
+
+def _without_display(**extra: str) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
+    return env | extra
+
+
+@pytest.mark.skipif(os.environ.get("MUJOCO_GL") != "egl", reason="no EGL: scripts/test.sh installs libegl1")
+def test_a_machine_without_a_display_renders_without_being_told_to_use_egl(tmp_path):
+    """`dpmpb collect` of the camera arm, no MUJOCO_GL and no display: dpmpb.tasks chose EGL, the frames are real."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "data"
+    args = [sys.executable, "-m", "dpmpb.cli", "collect", "--env", "arm", "--steps", "3", "-o", str(out)]
+    run = subprocess.run(args, env=_without_display(), capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    frames = np.load(next(out.rglob("*.npz")))["z"]
+    assert frames.shape[0] == 3 and frames.std() > 5
+    # A backend the user chose is theirs: osmesa is not installed here, so the command fails saying so.
+    chosen = subprocess.run(
+        [sys.executable, "-c", "import os, dpmpb.tasks; print(os.environ['MUJOCO_GL'])"],
+        env=_without_display(MUJOCO_GL="osmesa"),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert chosen.stdout.strip() == "osmesa", chosen.stderr[-2000:]

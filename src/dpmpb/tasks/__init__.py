@@ -11,13 +11,31 @@ Its observation vector is laid out as its config's `env.observation` says, its a
 
 from __future__ import annotations
 
+import ctypes.util
 import importlib
+import os
 from importlib import resources
 from types import ModuleType
 from typing import Any
 
 from dpmpb.config import Config, config_from_dict
 from dpmpb.errors import ConfigError
+
+
+def _headless_gl() -> None:
+    """Choose EGL for MuJoCo's offscreen rendering on a machine without a display, before any robot imports MuJoCo.
+
+    MuJoCo's default backend (GLFW) needs a display; EGL (Debian `libegl1 libegl-mesa0`) renders without one, on the
+    GPU or on Mesa's CPU rasteriser. A `MUJOCO_GL` the user set is kept, and so is the default where there is a
+    display (`DISPLAY` or `WAYLAND_DISPLAY`) or no EGL library.
+    """
+    if "MUJOCO_GL" in os.environ or os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return
+    if ctypes.util.find_library("EGL"):
+        os.environ["MUJOCO_GL"] = "egl"
+
+
+_headless_gl()
 
 TASKS = ("hand", "wheeled", "balance", "arm", "cloth", "musclearm")
 GYM_IDS = {
