@@ -204,6 +204,7 @@ def test_the_camera_shows_the_cloth_and_follows_it():
 def test_without_an_opengl_backend_the_error_says_what_to_set():
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "WAYLAND_DISPLAY")}
     env["DISPLAY"] = ""
+    env["MUJOCO_GL"] = "glfw"  # a backend that needs the display there is not (unset, dpmpb.tasks would take EGL)
     code = (
         "from dpmpb.errors import RobotError\n"
         "from dpmpb.tasks import cloth\n"

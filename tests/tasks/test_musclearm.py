@@ -118,11 +118,13 @@ def test_camera_observation_passes_the_checker_and_render_returns_the_same_frame
 
 
 def test_no_opengl_is_a_clear_error():
-    """Without an OpenGL backend the camera says what to set, instead of mujoco's FatalError."""
+    """Without a working OpenGL backend (GLFW chosen, no display) the camera says what to set, not mujoco's
+    FatalError. (With MUJOCO_GL unset and no display, dpmpb.tasks would have chosen EGL: tests/tasks/test_render.py.)"""
     import subprocess
     import sys
 
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
+    env["MUJOCO_GL"] = "glfw"
     code = "from dpmpb.tasks import musclearm; musclearm.make().reset(seed=0)"
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and "RobotError: musclearm: cannot render the camera" in proc.stderr
