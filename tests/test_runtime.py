@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dpmpb import synthetic
-from dpmpb.data import load_episode
+from dpmpb.data import load_episode, read_table
 from dpmpb.errors import ConfigError
 from dpmpb.frames import resize
 from dpmpb.online import OnlinePBUpdater
@@ -16,6 +16,7 @@ from dpmpb.runtime import (
     Runner,
     check_robot,
     resolve_env,
+    stop_on_sigint,
     wants_info,
 )
 
@@ -205,6 +206,38 @@ def test_ctrl_c_loses_no_recorded_data(tmp_path):
     report = Runner(robot, CFG, policy=random_policy(), log=EpisodeLog(path, CFG, flush_every=10)).run(100)
     assert report.interrupted and report.steps == 38
     assert load_episode(path, CFG).x.shape == (38, 6)  # the step in flight was logged before the interrupt
+
+
+def test_a_ctrl_c_that_a_library_swallows_still_ends_the_loop_inside_stop_on_sigint(tmp_path):
+    """rospy catches what its publishers raise, so a KeyboardInterrupt landing in there is lost and the loop runs on
+    (a ROS node ran 60 s past its SIGINT). Inside `stop_on_sigint` the Ctrl-C sets `Runner.stop` instead: the loop
+    ends at the next step, as interrupted, with every step logged; the previous handler is back afterwards."""
+    import os
+    import signal
+    import threading
+    import time
+
+    class Swallowing(ListRobot):
+        def send(self, u):
+            super().send(u)
+            try:
+                time.sleep(0.02)  # nearly all of a step: where the signal lands
+            except BaseException:
+                pass
+
+    robot = Swallowing(lambda k: Observation(np.zeros(4), k * 0.1))
+    path = tmp_path / "m1" / "ep.csv"
+    runner = Runner(robot, CFG, policy=lambda s, k: np.zeros(2), log=EpisodeLog(path, CFG, flush_every=10))
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        with stop_on_sigint(runner.stop):
+            report = runner.run(500)  # 10 s if the Ctrl-C were lost
+    finally:
+        timer.cancel()
+    assert report.interrupted and 5 <= report.steps < 100, report.steps
+    assert len(read_table(path)["time"]) == report.steps
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_overruns_are_counted():

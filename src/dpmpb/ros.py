@@ -355,7 +355,7 @@ def run(
     `on_step(k, extra, runner)` after every step. The episode log is rewritten every `ros.flush_every` steps and at
     the end, whatever ends the run.
     """
-    from dpmpb.runtime import EpisodeLog, Runner
+    from dpmpb.runtime import EpisodeLog, Runner, stop_on_sigint
 
     if config.ros is None:
         raise RobotError("the config has no ros section: give --ros-config FILE with the topic map (docs/ros.md)")
@@ -417,7 +417,8 @@ def run(
             warm_up(s_first)
         if listen:  # compiling took a while: meet the robot's period in its middle again
             robot.wait_ready(ready_timeout)
-        report = runner.run(steps)
+        with stop_on_sigint(runner.stop):
+            report = runner.run(steps)
     finally:
         watch.close()
         if node is not None:

@@ -16,8 +16,10 @@ into the signal's latent, one compiled call per frame, and logs the frames with 
 from __future__ import annotations
 
 import abc
+import contextlib
 import importlib
 import queue
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -447,6 +449,30 @@ class RunReport:
         return float(np.median(self.step_ms)) if self.step_ms else 0.0
 
 
+@contextlib.contextmanager
+def stop_on_sigint(stop: threading.Event):
+    """While inside, the first Ctrl-C (SIGINT) sets `stop` instead of raising; a second raises KeyboardInterrupt.
+
+    A loop that checks `stop` at every step then ends at a step boundary, whatever code the signal arrived in:
+    a KeyboardInterrupt raised inside a library that catches everything (rospy's publishers and callbacks do)
+    is lost, and the loop would run on. Outside the main thread it changes nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 class Runner:
     """The control loop over a robot, with optional model, controller, online updater and anomaly detector.
 
@@ -492,6 +518,9 @@ class Runner:
         self.autoencoders = {} if model is None else model.autoencoders
         self.prediction: np.ndarray | None = None
         """The newest one-step prediction of the observed step's outputs (data units, `model.outputs` order)."""
+        self.stop = threading.Event()
+        """Set (from any thread, or by Ctrl-C inside `stop_on_sigint`): the loop ends before its next step, as if
+        interrupted, and writes its log."""
         if model is not None:
             from dpmpb.anomaly import AnomalyDetector, state_outputs
 
@@ -541,6 +570,9 @@ class Runner:
         t0 = robot.now()
         try:
             for k in range(steps):
+                if self.stop.is_set():
+                    report.interrupted = True
+                    break
                 tick = t0 + k * period
                 start = time.perf_counter()
                 obs = robot.latest()
