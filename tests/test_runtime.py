@@ -208,10 +208,12 @@ def test_ctrl_c_loses_no_recorded_data(tmp_path):
     assert load_episode(path, CFG).x.shape == (38, 6)  # the step in flight was logged before the interrupt
 
 
-def test_a_ctrl_c_that_a_library_swallows_still_ends_the_loop_inside_stop_on_sigint(tmp_path):
-    """rospy catches what its publishers raise, so a KeyboardInterrupt landing in there is lost and the loop runs on
-    (a ROS node ran 60 s past its SIGINT). Inside `stop_on_sigint` the Ctrl-C sets `Runner.stop` instead: the loop
-    ends at the next step, as interrupted, with every step logged; the previous handler is back afterwards."""
+@pytest.mark.parametrize("inherited", ["default", "ignored"])
+def test_a_ctrl_c_ends_the_loop_inside_stop_on_sigint_wherever_it_lands(tmp_path, inherited):
+    """Inside `stop_on_sigint` a Ctrl-C sets `Runner.stop`: the loop ends at the next step, as interrupted, with every
+    step logged, even when it lands in code that swallows every exception (this robot's send()) and even when the
+    process inherited SIGINT ignored (a script's `cmd &`: a ROS node started so ran 60 s past its SIGINT). The
+    handler there before is back afterwards."""
     import os
     import signal
     import threading
@@ -225,6 +227,7 @@ def test_a_ctrl_c_that_a_library_swallows_still_ends_the_loop_inside_stop_on_sig
             except BaseException:
                 pass
 
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN if inherited == "ignored" else signal.default_int_handler)
     robot = Swallowing(lambda k: Observation(np.zeros(4), k * 0.1))
     path = tmp_path / "m1" / "ep.csv"
     runner = Runner(robot, CFG, policy=lambda s, k: np.zeros(2), log=EpisodeLog(path, CFG, flush_every=10))
@@ -233,11 +236,13 @@ def test_a_ctrl_c_that_a_library_swallows_still_ends_the_loop_inside_stop_on_sig
     try:
         with stop_on_sigint(runner.stop):
             report = runner.run(500)  # 10 s if the Ctrl-C were lost
+        after = signal.getsignal(signal.SIGINT)
     finally:
         timer.cancel()
+        signal.signal(signal.SIGINT, before)
     assert report.interrupted and 5 <= report.steps < 100, report.steps
     assert len(read_table(path)["time"]) == report.steps
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert after is (signal.SIG_IGN if inherited == "ignored" else signal.default_int_handler)
 
 
 def test_overruns_are_counted():

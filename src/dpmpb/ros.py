@@ -82,7 +82,7 @@ def new_message(msg_type: rosmsg.MsgType | str, stamp: float) -> Any:
 
 
 def init_node(name: str) -> Any:
-    """Start the node (once per process). SIGINT stays Python's KeyboardInterrupt, so the loop can save its log."""
+    """Start the node (once per process). SIGINT stays ours (rospy's handler off): `run` stops its loop on it."""
     rospy = rospy_module()
     import rosgraph
 

@@ -453,9 +453,11 @@ class RunReport:
 def stop_on_sigint(stop: threading.Event):
     """While inside, the first Ctrl-C (SIGINT) sets `stop` instead of raising; a second raises KeyboardInterrupt.
 
-    A loop that checks `stop` at every step then ends at a step boundary, whatever code the signal arrived in:
-    a KeyboardInterrupt raised inside a library that catches everything (rospy's publishers and callbacks do)
-    is lost, and the loop would run on. Outside the main thread it changes nothing.
+    A loop that checks `stop` at every step then ends at a step boundary, logs saved, whatever code the signal
+    arrived in (a KeyboardInterrupt raised inside a library that catches everything would be lost). The handler is
+    installed even where the process inherited SIGINT ignored (a script's `cmd &`, which ignores SIGINT, or
+    `nohup`): Python then never raises KeyboardInterrupt, and a node such a script started ran on past the SIGINT
+    meant to stop it (roslaunch and users stop nodes with SIGINT). Outside the main thread it changes nothing.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
