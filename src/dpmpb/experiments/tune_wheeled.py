@@ -35,7 +35,7 @@ import numpy as np
 
 from dpmpb.control import Controller
 from dpmpb.experiments import wheeled as W
-from dpmpb.experiments.common import Experiment, learn
+from dpmpb.experiments.common import Experiment
 from dpmpb.fileio import atomic_write_text
 from dpmpb.modelfile import load_model
 from dpmpb.tasks import wheeled
@@ -152,25 +152,12 @@ def trained(out: Path, seed: int, quick: bool) -> tuple[Any, dict[str, np.ndarra
     """The model and online PBs of the experiment at `seed` (trained as `run` trains them, or reused from `out`)."""
     size = W.QUICK if quick else W.FULL
     exp = Experiment("wheeled", out, quick=quick, seed=seed)
-    config = exp.config(train={"epochs": size.epochs, "select_epochs": size.select_epochs})
     cache = out / "tuning_model.json"
     if cache.exists() and (out / "model.safetensors").exists():
         saved = json.loads(cache.read_text())
         if saved["sizes"] == list(size.__dict__.values()):
             return load_model(out / "model.safetensors"), {k: np.asarray(v) for k, v in saved["p"].items()}, exp
-    learned = learn(
-        exp,
-        W.ENTRY,
-        config,
-        wheeled.CONDITIONS,
-        wheeled.UNSEEN,
-        size.episodes,
-        size.steps,
-        size.unseen_episodes,
-        size.online_steps,
-        policy=W.random_moves,
-        what="floor",
-    )
+    _, learned = W.learn_floors(exp, size)
     p = {k: np.asarray(v).tolist() for k, v in learned.online_p.items()}
     atomic_write_text(cache, json.dumps({"sizes": list(size.__dict__.values()), "p": p}) + "\n")
     return learned.model, learned.online_p, exp

@@ -52,10 +52,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from dpmpb import network
-from dpmpb.config import ControlConfig, ObjectiveTerm
+from dpmpb.config import Config, ControlConfig, ObjectiveTerm
 from dpmpb.control import Controller
 from dpmpb.experiments.common import (
     Experiment,
+    Learned,
     between_neighbours,
     fmt,
     learn,
@@ -611,9 +612,11 @@ def pooled(results_per_seed: Sequence[dict[str, Any]]) -> dict[str, dict[str, An
 
 
 # -- the experiment --------------------------------------------------------------------------------------------
-def run(exp: Experiment) -> None:
-    """The whole experiment; figures into `exp.results`, the report into `exp.out`."""
-    size = QUICK if exp.quick else FULL
+def learn_floors(exp: Experiment, size: Sizes) -> tuple[Config, Learned]:
+    """The config that runs (`size`'s epochs) and `learn` on both floors' random motion.
+
+    The experiment's model, PB map, unseen hall and online PBs; `tune_wheeled` trains the same at its tuning seeds.
+    """
     config = exp.config(train={"epochs": size.epochs, "select_epochs": size.select_epochs})
     learned = learn(
         exp,
@@ -628,6 +631,13 @@ def run(exp: Experiment) -> None:
         policy=random_moves,
         what="floor",
     )
+    return config, learned
+
+
+def run(exp: Experiment) -> None:
+    """The whole experiment; figures into `exp.results`, the report into `exp.out`."""
+    size = QUICK if exp.quick else FULL
+    config, learned = learn_floors(exp, size)
     model, p_hall = learned.model, learned.p_unseen["hall"]
     online_p = learned.online_p
     exp.record(
