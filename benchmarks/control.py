@@ -11,6 +11,11 @@ run in the same invocation so that the ratio compares the two under the same mac
 
     python benchmarks/control.py --preset light --period-ms 10   # steps paced at 100 Hz, as a control loop runs
 
+    python benchmarks/control.py --preset light --restarts 8   # the search from 8 random starts besides the warm one
+
+`--restarts K` sets `control.restarts` (the reference has no restarts: its figure is one start's, so the ratio
+then says what K + 1 starts cost against one start of the reference).
+
 `--period-ms P` starts a step every P ms and sleeps in between, as a loop at a fixed rate does (the reference still
 runs back to back): after the idle time a step finds colder caches and sleeping threads, and takes longer
 (`benchmarks/README.md`).
@@ -31,7 +36,7 @@ SIGNALS = {"l": 8, "f": 8, "theta": 2, "F": 9}
 TORCH_REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "bench" / "torch_reference.py"
 
 
-def build(preset: str, seed: int = 0):
+def build(preset: str, seed: int = 0, restarts: int = 0):
     """(controller, observed state) for `preset`."""
     import jax
     import numpy as np
@@ -48,7 +53,14 @@ def build(preset: str, seed: int = 0):
         {"term": "target", "signal": name, "norm": "squared", "ref": (0.1 * rng.standard_normal((horizon, d))).tolist()}
         for name, d in SIGNALS.items()
     ]
-    control = {"horizon": horizon, "n_batch": n_batch, "n_epoch": n_epoch, "gamma_max": 1.0, "objective": terms}
+    control = {
+        "horizon": horizon,
+        "n_batch": n_batch,
+        "n_epoch": n_epoch,
+        "gamma_max": 1.0,
+        "restarts": restarts,
+        "objective": terms,
+    }
     raw = {
         "signals": [{"name": n, "kind": "state", "dim": d} for n, d in SIGNALS.items()]
         + [{"name": "u", "kind": "control", "dim": 8, "min": -1.0, "max": 1.0}],
@@ -74,14 +86,14 @@ def build(preset: str, seed: int = 0):
     return Controller(model), np.zeros(cfg.s_dim, np.float32)
 
 
-def time_ours(preset: str, steps: int, period_ms: float = 0.0) -> tuple[float, float, float]:
+def time_ours(preset: str, steps: int, period_ms: float = 0.0, restarts: int = 0) -> tuple[float, float, float]:
     """(median ms per control step, mean epochs computed per step, seconds of the first step: compilation).
 
     `period_ms` > 0: a step starts every `period_ms` (sleeping in between); 0: back to back.
     """
     import numpy as np
 
-    ctrl, s = build(preset)
+    ctrl, s = build(preset, restarts=restarts)
     start = time.perf_counter()
     ctrl.step(None, s)
     compile_s = time.perf_counter() - start
@@ -119,18 +131,22 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=200, help="timed control steps (at least 100 for the record)")
     ap.add_argument("--no-torch", action="store_true", help="skip the PyTorch reference")
     ap.add_argument("--period-ms", type=float, default=0.0, help="start a step every this many ms (0: back to back)")
+    ap.add_argument("--restarts", type=int, default=0, help="control.restarts: random starts besides the warm one")
     args = ap.parse_args()
+    if args.restarts < 0:
+        ap.error(f"--restarts must be 0 or more, not {args.restarts}")
     if args.period_ms < 0:
         ap.error(f"--period-ms must be 0 (back to back) or a positive period in ms, not {args.period_ms}")
     from dpmpb import native
 
-    ms, epochs, compile_s = time_ours(args.preset, args.steps, args.period_ms)
+    ms, epochs, compile_s = time_ours(args.preset, args.steps, args.period_ms, args.restarts)
     torch_ms = None if args.no_torch else time_torch(args.preset, max(100, args.steps // 2))
     row = {
         "preset": args.preset,
         "ms_per_step": round(ms, 3),
         "torch_ms_per_step": torch_ms,
         "ratio": None if torch_ms is None else round(torch_ms / ms, 2),
+        "restarts": args.restarts,
         "epochs_per_step": epochs,
         "compile_s": round(compile_s, 2),
         "native": native.available(),

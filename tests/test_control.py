@@ -242,3 +242,48 @@ def test_ctm_controller_reproduces_the_demonstrated_feedback_policy(ctm_model):
     rms = np.sqrt(np.mean((sent - demo) ** 2))
     assert rms < 0.6 * np.sqrt(np.mean(demo**2))
     assert np.corrcoef(sent.ravel(), demo.ravel())[0, 1] > 0.8
+
+
+def double_well(r, refs):
+    """Two wells per control element in normalised units: a local minimum at u = -1 (1.2 each), the global at +1."""
+    u = r.u[1:]
+    return jnp.sum((u * u - 1.0) ** 2 + 0.3 * (u - 1.0) ** 2)
+
+
+def test_restarts_leave_the_basin_of_the_warm_start(syn_model):
+    """From a warm start in the local well, gradient descent stays there; random restarts find the other one.
+
+    The warm start is one of the starts and wins ties, so restarts never end at a higher loss."""
+    hold = syn_model.normalizer.std[-2:] * -1.0 + syn_model.normalizer.mean[-2:]  # u = -1 in normalised units
+    out = {}
+    for n in (0, 16):
+        ctrl = Controller(syn_model, control_config(syn_model, restarts=n), objective=double_well)
+        ctrl.reset(u=hold)
+        out[n] = ctrl.step(None, np.zeros(4))
+    plain, restarted = out[0], out[16]
+    assert plain.start == 0 and plain.losses[-1] > 0.9 * 1.2 * plain.u_seq.size  # stayed in the local well
+    assert restarted.start > 0 and restarted.losses[-1] < 0.5 * plain.losses[-1]
+    z = (restarted.u_seq - syn_model.normalizer.mean[-2:]) / syn_model.normalizer.std[-2:]
+    assert (z > 0).mean() > 0.5  # most of the plan lies in the global well
+
+
+def test_restarts_repeat_after_reset_and_compile_once(syn_model, caplog):
+    ctrl = Controller(syn_model, control_config(syn_model, restarts=4))
+    first = [ctrl.step(None, np.full(4, 0.1 * k)) for k in range(3)]
+    ctrl.reset()
+    with jax.log_compiles(), caplog.at_level(logging.WARNING):
+        again = [ctrl.step(None, np.full(4, 0.1 * k)) for k in range(3)]
+    assert not [r for r in caplog.records if "Compiling" in r.getMessage()]
+    for a, b in zip(first, again, strict=True):
+        np.testing.assert_allclose(a.u_seq, b.u_seq, atol=1e-5)  # the native kernels' threads may sum in another order
+        assert a.start == b.start
+    other = Controller(syn_model, control_config(syn_model, restarts=4, restart_seed=1))
+    assert any(np.abs(other.step(None, np.full(4, 0.1 * k)).u_seq - a.u_seq).max() > 1e-3 for k, a in enumerate(first))
+
+
+def test_restarts_never_end_above_the_warm_start_alone(syn_model):
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        s, p = rng.normal(size=4), rng.normal(size=2)
+        u = {n: Controller(syn_model, control_config(syn_model, restarts=n)).step(None, s, p) for n in (0, 6)}
+        assert u[6].losses[-1] <= u[0].losses[-1] + 1e-6

@@ -335,6 +335,13 @@ class ControlConfig(_Section):
     """Largest learning rate."""
     normalize_grad: bool = False
     """Use g/|g| instead of g (the hand paper)."""
+    restarts: NonNegativeInt = 0
+    """Further starts of the optimisation at every step besides the warm start: random sequences in the control
+    ranges (two constant pieces, a random switch step), each optimised with the same epochs; the lowest loss wins.
+    The search can then leave the warm start's basin (0: the paper's warm start alone). Drawn from `restart_seed`
+    and the step count since `Controller.reset`, so a trial repeats exactly."""
+    restart_seed: NonNegativeInt = 0
+    """Seed of the restarts' draws."""
     objective: list[ObjectiveTerm] = Field(default_factory=list)
     """The task loss h_loss: a sum of terms."""
 

@@ -70,6 +70,9 @@ class MpcSpec:
     """Upper control bounds `(U,)`, normalised units."""
     native: bool = False
     """Run the forward and backward passes as the native CPU kernels (`dpmpb.native`; needs `prepare(native=True)`)."""
+    restarts: int = 0
+    """Random starts optimised besides the warm start (`restart_plans`); the lowest final loss wins."""
+    restart_seed: int = 0
 
     @property
     def gammas(self) -> np.ndarray:
@@ -348,6 +351,46 @@ def shift(u_seq: jax.Array) -> jax.Array:
     return jnp.concatenate([u_seq[1:], u_seq[-1:]])
 
 
+def restart_plans(spec: MpcSpec, t: jax.Array) -> jax.Array:
+    """`(spec.restarts, N, U)` random starts for step `t` (normalised units, inside `[lo, hi]`).
+
+    Each holds one uniform draw from the control ranges up to a random switch step in `[1, N)` and another after it
+    (a single piece for `N = 1`): a move, then another, the shape most plans take. The draw depends on
+    `spec.restart_seed` and `t` only, so a trial restarted with `Controller.reset` repeats.
+    """
+    n, u_dim = spec.horizon, len(spec.lo)
+    lo, hi = jnp.asarray(spec.lo), jnp.asarray(spec.hi)
+    key = jax.random.fold_in(jax.random.PRNGKey(spec.restart_seed), t)
+    k_piece, k_switch = jax.random.split(key)
+    pieces = jax.random.uniform(k_piece, (spec.restarts, 2, u_dim), minval=lo, maxval=hi)
+    switch = jax.random.randint(k_switch, (spec.restarts, 1, 1), 1, max(n, 2))
+    return jnp.where(jnp.arange(n)[None, :, None] < switch, pieces[:, :1], pieces[:, 1:])
+
+
+def best_plan(
+    fp: FastParams,
+    spec: MpcSpec,
+    objective: Objective,
+    state: State,
+    s_t: jax.Array,
+    p: jax.Array,
+    u_init: jax.Array,
+    u_prev: jax.Array,
+    refs: Refs,
+    t: jax.Array,
+) -> tuple[Plan, jax.Array]:
+    """`stm_plan` from `u_init` and from each of `restart_plans(spec, t)`; the plan of lowest final loss, its start.
+
+    The start's index is 0 for `u_init` (which wins ties), `i` for the i-th restart. Without restarts, `stm_plan`.
+    """
+    if not spec.restarts:
+        return stm_plan(fp, spec, objective, state, s_t, p, u_init, u_prev, refs, t), jnp.int32(0)
+    starts = jnp.concatenate([u_init[None], restart_plans(spec, t)])
+    plans = jax.lax.map(lambda u0: stm_plan(fp, spec, objective, state, s_t, p, u0, u_prev, refs, t), starts)
+    best = jnp.argmin(plans.losses[:, -1]).astype(jnp.int32)
+    return jax.tree_util.tree_map(lambda a: a[best], plans), best
+
+
 def ctm_action(
     params: Params, layout: Layout, state: State, x_prev: jax.Array, p: jax.Array, lo: jax.Array, hi: jax.Array
 ) -> tuple[jax.Array, jax.Array, State]:
@@ -384,6 +427,8 @@ class ControlStep:
     """`(n_epoch + 1,)` the objective before the first epoch and after each (STM)."""
     epochs: int = 0
     """Epochs computed (STM); an epoch without improvement ends the optimisation, as repeating it would."""
+    start: int = 0
+    """Which start won (STM): 0 the warm start, i the i-th of `control.restarts` random ones."""
 
 
 @dataclass(frozen=True)
@@ -462,6 +507,8 @@ class Controller:
                 lo=tuple(self._lo.tolist()),
                 hi=tuple(self._hi.tolist()),
                 native=dpmpb.native.available(),
+                restarts=self.config.restarts,
+                restart_seed=self.config.restart_seed,
             )
             self._fp = prepare(model.params, layout, native=spec.native)
             self._call = functools.partial(_stm_call, spec, objective, self._units)
@@ -539,6 +586,7 @@ class Controller:
             var_seq=host.get("var_seq"),
             losses=host["losses"],
             epochs=int(host["epochs"]),
+            start=int(host["start"]),
         )
 
 
@@ -564,12 +612,13 @@ def _advance(params: Params, layout: Layout, state: State, x: jax.Array, p: jax.
 def _stm_call(spec, objective, units, params, fp, state, x_prev, has_prev, s_t, p, u_seq, u_prev, refs, t):
     lay = spec.layout
     y_prev, state = _advance(params, lay, state, units.x(x_prev), p, has_prev)
-    plan = stm_plan(fp, spec, objective, state, units.x(s_t), p, shift(u_seq), u_prev, refs, t)
+    plan, start = best_plan(fp, spec, objective, state, units.x(s_t), p, shift(u_seq), u_prev, refs, t)
     host = {
         "u_seq": units.u(plan.u_seq),
         "y_seq": units.out(plan.y),
         "losses": plan.losses,
         "epochs": plan.epochs,
+        "start": start,
         "prediction": units.out(y_prev),
     }
     if plan.var is not None:
