@@ -8,11 +8,11 @@ seeds 0-9 of `docs/results.md`), this trains the experiment's model exactly as `
 - the w1 = 0.3 arm (the config's objective, the paper's variance term) and
 - the w1 = 0 arm (the same objective without the variance term), the ablation, which gets the same care.
 
-Every grid point is the config's `control` section with `horizon`, `gamma_max` and `n_epoch` replaced. Each arm's
-setting is the one with the most successes over all tuning trials of all seeds (ties: the shorter horizon, then
-fewer epochs, then the smaller `gamma_max`: the cheaper controller). The Wrong arm is the w1 = 0.3 controller with
-the corridor's PB and is not tuned apart; the plain command and straight back while turning against are fixed
-commands without parameters.
+Every grid point is the config's `control` section with `horizon`, `gamma_max`, `n_epoch` and `restarts` replaced.
+Each arm's setting is the one with the most successes over all tuning trials of all seeds (ties: the shorter
+horizon, then fewer epochs, then fewer restarts, then the smaller `gamma_max`: the cheaper controller). The Wrong
+arm is the w1 = 0.3 controller with the corridor's PB and is not tuned apart; the plain command and straight back
+while turning against are fixed commands without parameters.
 
 It prints a table of successes per setting and arm, the choice, and writes `DIR/tuning.json` (and each seed's model
 under `DIR/seed-S/`, reused by a second run with the same sizes). `--weights 1 3` adds arms with other variance
@@ -66,8 +66,9 @@ PLANS = {
 PLAN_WEIGHTS = (0.0, 0.3, 1.0, 3.0)
 """Variance weights `plan_table` scores the plans with."""
 
-GRID = {"horizon": (8, 16), "gamma_max": (1.0, 2.0), "n_epoch": (3, 10)}
-"""The settings tried for both arms (the shipped config's horizon 8, gamma_max 1.0 and 3 epochs among them)."""
+GRID = {"horizon": (8, 16), "gamma_max": (1.0, 2.0), "n_epoch": (3, 10), "restarts": (0, 8)}
+"""The settings tried for both arms (the shipped config's horizon 8, gamma_max 1.0 and 3 epochs among them; restarts
+0 is the paper's warm start alone, 8 adds random starts, `ControlConfig.restarts`)."""
 
 
 def physics_table(n: int, first: int = 1000, floors: tuple[str, ...] = ("room", "corridor", "hall")) -> None:
@@ -201,7 +202,7 @@ def tune(
 
         def rank(k: str, rows: dict = rows) -> tuple:
             v = json.loads(k)
-            return (sum(rows[k]), -v["horizon"], -v["n_epoch"], -v["gamma_max"])
+            return (sum(rows[k]), -v["horizon"], -v["n_epoch"], -v.get("restarts", 0), -v["gamma_max"])
 
         best = max(rows, key=rank)
         choice[arm] = {"settings": json.loads(best), "successes": sum(rows[best]), "of": trials * len(seeds)}

@@ -126,10 +126,11 @@ scenario's counter-clockwise turn (a fixed command, no parameter chosen on resul
 ALPHA = 0.05
 """One-sided significance level of the backing orderings' sign tests."""
 
-NO_VARIANCE_CONTROL: dict[str, Any] = {"horizon": 8, "gamma_max": 1.0, "n_epoch": 3}
+NO_VARIANCE_CONTROL: dict[str, Any] = {"horizon": 8, "gamma_max": 1.0, "n_epoch": 10, "restarts": 8}
 """The w1 = 0 arm's own controller settings over the config's `control` section (the w1 = 0.3 arm's): each arm got
 the best of the same grid on the same 72 tuning trials at experiment seeds 100-102 (`dpmpb.experiments.tune_wheeled`;
-49/72 for each arm, the plain command 42/72)."""
+w1 = 0.3: 58/72, w1 = 0: 55/72, both with 8 restarts and the same settings; without restarts 45-49 for either; the
+plain command 42/72)."""
 
 METHODS = ("w1_0.3_correct", "w1_0_correct", "w1_0.3_wrong", "plain_command", "plain_turning_against")
 LABELS = {
@@ -687,7 +688,7 @@ def report(exp: Experiment, w1: float) -> None:
         "|---|---|---|---|---|---|---|---|---|\n" + rows
     )
     c0, c1 = r["controllers"]["w1_0.3"], r["controllers"]["w1_0"]
-    keys = ("horizon", "n_batch", "n_epoch", "gamma_max", "normalize_grad")
+    keys = ("horizon", "n_batch", "n_epoch", "gamma_max", "normalize_grad", "restarts")
     exp.text(
         "Controller settings (chosen on tuning trials by `python -m dpmpb.experiments.tune_wheeled`, each arm the "
         "best of the same grid): w1 = 0.3 arm "
