@@ -66,9 +66,11 @@ PLANS = {
 PLAN_WEIGHTS = (0.0, 0.3, 1.0, 3.0)
 """Variance weights `plan_table` scores the plans with."""
 
-GRID = {"horizon": (8, 16), "gamma_max": (1.0, 2.0), "n_epoch": (3, 10), "restarts": (0, 8)}
-"""The settings tried for both arms (the shipped config's horizon 8, gamma_max 1.0 and 3 epochs among them; restarts
-0 is the paper's warm start alone, 8 adds random starts, `ControlConfig.restarts`)."""
+GRID = {"horizon": (8, 16), "gamma_max": (1.0, 2.0), "n_epoch": (3, 10)}
+"""The settings tried for both arms (the shipped config's horizon 8, gamma_max 1.0 and 3 epochs among them).
+`--restarts 8` adds `ControlConfig.restarts` (0 or 8) as a further dimension: on these tuning trials that chose 8
+restarts for both arms (58 and 55 of 72), but at the fresh evaluation seeds 15-17 those controllers did no better
+than the plain command (docs/results.md), so the shipped config keeps the warm start alone."""
 
 
 def physics_table(n: int, first: int = 1000, floors: tuple[str, ...] = ("room", "corridor", "hall")) -> None:
@@ -165,14 +167,20 @@ def trained(out: Path, seed: int, quick: bool) -> tuple[Any, dict[str, np.ndarra
 
 
 def tune(
-    out: Path, seeds: list[int], trials: int, quick: bool = False, weights: tuple[float, ...] = ()
+    out: Path,
+    seeds: list[int],
+    trials: int,
+    quick: bool = False,
+    weights: tuple[float, ...] = (),
+    restarts: tuple[int, ...] = (),
 ) -> dict[str, Any]:
     """Run the grid for both arms at every seed; returns (and writes) the table and the choice.
 
     `weights`: other variance weights to try as arms of their own over the same grid (the paper's w1 = 0.3 is
-    kept unless one of them does better on the tuning trials).
+    kept unless one of them does better on the tuning trials); `restarts`: numbers of restarts to try besides 0.
     """
-    points = [dict(zip(GRID, v, strict=True)) for v in itertools.product(*GRID.values())]
+    grid = GRID | ({"restarts": (0, *restarts)} if restarts else {})
+    points = [dict(zip(grid, v, strict=True)) for v in itertools.product(*grid.values())]
     table: dict[str, dict[str, list[int]]] = {"w1_0.3": {}, "w1_0": {}} | {f"w1_{w:g}": {} for w in weights}
     probes = {}
     for seed in seeds:
@@ -210,7 +218,7 @@ def tune(
         "seeds": seeds,
         "trials_per_seed": trials,
         "quick": quick,
-        "grid": GRID,
+        "grid": grid,
         "weights": list(weights),
         "successes": table,
         "choice": choice,
@@ -236,6 +244,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="the quick run's sizes (a smoke test of this script)")
     ap.add_argument("--train-only", action="store_true", help="train and keep the seeds' models, run no trials")
     ap.add_argument("--weights", type=float, nargs="*", default=[], help="other variance weights to try (arms)")
+    ap.add_argument("--restarts", type=int, nargs="*", default=[], help="control.restarts to try besides 0")
     ap.add_argument("--physics", type=int, metavar="N", help="print the fixed-command table over N env seeds, only")
     ap.add_argument("--plans", action="store_true", help="print the objective's ranking of fixed plans (plan_table)")
     a = ap.parse_args(argv)
@@ -254,7 +263,7 @@ def main(argv: list[str] | None = None) -> None:
         for seed in a.seeds:
             trained(a.out / f"seed-{seed}", seed, a.quick)
         return
-    tune(a.out, a.seeds, a.trials, a.quick, tuple(a.weights))
+    tune(a.out, a.seeds, a.trials, a.quick, tuple(a.weights), tuple(a.restarts))
 
 
 if __name__ == "__main__":

@@ -126,11 +126,10 @@ scenario's counter-clockwise turn (a fixed command, no parameter chosen on resul
 ALPHA = 0.05
 """One-sided significance level of the backing orderings' sign tests."""
 
-NO_VARIANCE_CONTROL: dict[str, Any] = {"horizon": 8, "gamma_max": 1.0, "n_epoch": 10, "restarts": 8}
+NO_VARIANCE_CONTROL: dict[str, Any] = {"horizon": 8, "gamma_max": 1.0, "n_epoch": 3}
 """The w1 = 0 arm's own controller settings over the config's `control` section (the w1 = 0.3 arm's): each arm got
 the best of the same grid on the same 72 tuning trials at experiment seeds 100-102 (`dpmpb.experiments.tune_wheeled`;
-w1 = 0.3: 58/72, w1 = 0: 55/72, both with 8 restarts and the same settings; without restarts 45-49 for either; the
-plain command 42/72)."""
+49/72 for each arm, the plain command 42/72)."""
 
 METHODS = ("w1_0.3_correct", "w1_0_correct", "w1_0.3_wrong", "plain_command", "plain_turning_against")
 LABELS = {

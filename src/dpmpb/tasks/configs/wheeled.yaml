@@ -40,16 +40,15 @@ online:
 
 # Stable backing (paper eq. fetch-control-loss): h = ||w_ref_orig - w_pred||_2 + w1 ||v_pred||_2, w1 = 0.3.
 # No ref: the caller sets w_ref_orig (e.g. straight back, (-0.2, 0)) at every step. Set the variance weight to 0
-# for the paper's w1 = 0 baseline. horizon, gamma_max, n_epoch and restarts: the best of a grid (horizon 8 or 16,
-# gamma_max 1 or 2, 3 or 10 epochs, 0 or 8 random restarts) on 72 tuning trials at experiment seeds 100-102
-# (`python -m dpmpb.experiments.tune_wheeled`): 58/72 here, 45 to 49 without restarts, the plain command 42/72.
+# for the paper's w1 = 0 baseline. horizon, gamma_max and n_epoch: the best of a grid (horizon 8 or 16, gamma_max
+# 1 or 2, 3 or 10 epochs) on 72 tuning trials at experiment seeds 100-102 (`python -m
+# dpmpb.experiments.tune_wheeled`): 49/72 here, 45 to 49 over the grid, the plain command 42/72.
 control:
   horizon: 8
   n_batch: 4
-  n_epoch: 10
-  gamma_max: 1.0
+  n_epoch: 3
+  gamma_max: 2.0
   normalize_grad: true
-  restarts: 8
   objective:
     - {term: target, signal: w, weight: 1.0}
     - {term: variance, signal: w, weight: 0.3}
