@@ -39,6 +39,16 @@ trials at any grid setting). Restarting it at every step from three constant pla
 0.15 m/s forward; 10 epochs) and keeping the lowest h (a scratch test, not in this module) did not help: the
 winning plans back fast while turning hard, against or with the rotation, where the model is outside its data;
 at w1 = 3 that backed in 24, 12 and 16 of 24, at w1 = 0 in 22, 12 and 21.
+
+Once stuck, the model knows it: at the sixth step of the w1 = 0.3 controller in the stuck tuning trials of seed 101,
+it predicts straight back ending at -0.06 to -0.09 m/s (against -0.19 at the first step) and ranks 0.2 s forward
+then back lowest at every weight (h 3.6-3.75 against 4.0-4.3 for straight back at w1 = 0; 3.9-4.05 against 4.4-4.7
+at w1 = 0.3), but the gradient search from its warm start keeps backing while turning. `control.restarts` (random
+starts besides the warm one) lets the search reach such plans: in `tune_wheeled --restarts 8` both arms chose 8
+restarts (w1 = 0.3: 58/72, w1 = 0: 55/72, against 49 without). Evaluated as decided beforehand at the fresh
+experiment seeds 15-17 (`docs/results.md`), those controllers did no better than the plain command (133 and 146
+against 132 of 192; the variance term 0 won, 13 lost): the wider search backs at full speed turning with the
+rotation, which the model overrates at those seeds. The shipped controllers keep the warm start alone.
 """
 
 from __future__ import annotations
