@@ -71,7 +71,8 @@ class MpcSpec:
     native: bool = False
     """Run the forward and backward passes as the native CPU kernels (`dpmpb.native`; needs `prepare(native=True)`)."""
     restarts: int = 0
-    """Random starts optimised besides the warm start (`restart_plans`); the lowest final loss wins."""
+    """Random starts optimised besides the warm start (`restart_plans`, in `Controller.step`); the lowest final
+    loss wins."""
     restart_seed: int = 0
 
     @property
@@ -367,30 +368,6 @@ def restart_plans(spec: MpcSpec, t: jax.Array) -> jax.Array:
     return jnp.where(jnp.arange(n)[None, :, None] < switch, pieces[:, :1], pieces[:, 1:])
 
 
-def best_plan(
-    fp: FastParams,
-    spec: MpcSpec,
-    objective: Objective,
-    state: State,
-    s_t: jax.Array,
-    p: jax.Array,
-    u_init: jax.Array,
-    u_prev: jax.Array,
-    refs: Refs,
-    t: jax.Array,
-) -> tuple[Plan, jax.Array]:
-    """`stm_plan` from `u_init` and from each of `restart_plans(spec, t)`; the plan of lowest final loss, its start.
-
-    The start's index is 0 for `u_init` (which wins ties), `i` for the i-th restart. Without restarts, `stm_plan`.
-    """
-    if not spec.restarts:
-        return stm_plan(fp, spec, objective, state, s_t, p, u_init, u_prev, refs, t), jnp.int32(0)
-    starts = jnp.concatenate([u_init[None], restart_plans(spec, t)])
-    plans = jax.lax.map(lambda u0: stm_plan(fp, spec, objective, state, s_t, p, u0, u_prev, refs, t), starts)
-    best = jnp.argmin(plans.losses[:, -1]).astype(jnp.int32)
-    return jax.tree_util.tree_map(lambda a: a[best], plans), best
-
-
 def ctm_action(
     params: Params, layout: Layout, state: State, x_prev: jax.Array, p: jax.Array, lo: jax.Array, hi: jax.Array
 ) -> tuple[jax.Array, jax.Array, State]:
@@ -612,7 +589,15 @@ def _advance(params: Params, layout: Layout, state: State, x: jax.Array, p: jax.
 def _stm_call(spec, objective, units, params, fp, state, x_prev, has_prev, s_t, p, u_seq, u_prev, refs, t):
     lay = spec.layout
     y_prev, state = _advance(params, lay, state, units.x(x_prev), p, has_prev)
-    plan, start = best_plan(fp, spec, objective, state, units.x(s_t), p, shift(u_seq), u_prev, refs, t)
+    plan_from = functools.partial(stm_plan, fp, spec, objective, state, units.x(s_t), p)
+    if spec.restarts:
+        # Every start optimised, the lowest final loss kept; the warm start (index 0) wins ties.
+        starts = jnp.concatenate([shift(u_seq)[None], restart_plans(spec, t)])
+        plans = jax.lax.map(lambda u0: plan_from(u0, u_prev, refs, t), starts)
+        start = jnp.argmin(plans.losses[:, -1]).astype(jnp.int32)
+        plan = jax.tree_util.tree_map(lambda a: a[start], plans)
+    else:
+        plan, start = plan_from(shift(u_seq), u_prev, refs, t), jnp.int32(0)
     host = {
         "u_seq": units.u(plan.u_seq),
         "y_seq": units.out(plan.y),
