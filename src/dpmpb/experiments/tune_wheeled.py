@@ -248,6 +248,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--physics", type=int, metavar="N", help="print the fixed-command table over N env seeds, only")
     ap.add_argument("--plans", action="store_true", help="print the objective's ranking of fixed plans (plan_table)")
     a = ap.parse_args(argv)
+    if any(r <= 0 for r in a.restarts):
+        ap.error(f"--restarts {a.restarts}: give positive numbers of restarts (0, the warm start alone, is always in)")
     if a.physics:
         physics_table(a.physics)
         return
