@@ -1,7 +1,7 @@
 """Choose the wheeled experiment's controller settings on tuning trials: `python -m dpmpb.experiments.tune_wheeled`.
 
 For every development experiment seed (default 100, 101, 102: never reported, and disjoint from the evaluation
-seeds 0-9 of `docs/results.md`), this trains the experiment's model exactly as `dpmpb experiment wheeled` does
+seeds below 100 of `docs/results.md`), this trains the experiment's model exactly as `dpmpb experiment wheeled` does
 (same data design, sizes and config), then runs backing trials at that seed's *tuning* seeds
 (`Experiment.seeds.tuning`, a range no evaluation trial can use) for both controller arms over the same grid:
 
@@ -65,6 +65,9 @@ PLANS = {
 """Open-loop plans after the rotation that `plan_table` scores with the model's objective and runs on the robot."""
 PLAN_WEIGHTS = (0.0, 0.3, 1.0, 3.0)
 """Variance weights `plan_table` scores the plans with."""
+
+FIRST_DEVELOPMENT_SEED = 100
+"""Development (tuning) experiment seeds start here; every seed below is an evaluation seed of docs/results.md."""
 
 GRID = {"horizon": (8, 16), "gamma_max": (1.0, 2.0), "n_epoch": (3, 10)}
 """The settings tried for both arms (the shipped config's horizon 8, gamma_max 1.0 and 3 epochs among them).
@@ -253,9 +256,12 @@ def main(argv: list[str] | None = None) -> None:
     if a.physics:
         physics_table(a.physics)
         return
-    reserved = sorted(set(a.seeds) & set(range(10)))
+    reserved = sorted(s for s in a.seeds if s < FIRST_DEVELOPMENT_SEED)
     if reserved:
-        ap.error(f"--seeds {reserved}: experiment seeds 0-9 are kept for evaluation (docs/results.md)")
+        ap.error(
+            f"--seeds {reserved}: experiment seeds below {FIRST_DEVELOPMENT_SEED} are kept for evaluation "
+            "(docs/results.md has used 5-20); develop at 100 or above"
+        )
     if a.plans:
         table = plan_table(a.out, a.seeds, a.trials, a.quick)
         a.out.mkdir(parents=True, exist_ok=True)
