@@ -1,5 +1,8 @@
 """The experiments' shared steps."""
 
+import json
+import platform
+
 import pytest
 import yaml
 
@@ -7,7 +10,7 @@ from dpmpb import synthetic
 from dpmpb.config import load_config, save_config
 from dpmpb.errors import ConfigError
 from dpmpb.experiments import run_experiment
-from dpmpb.experiments.common import Experiment, collect_conditions
+from dpmpb.experiments.common import SOFTWARE, Experiment, collect_conditions
 from dpmpb.tasks import task_config
 
 
@@ -156,3 +159,16 @@ def test_the_headline_ends_with_how_many_claimed_orderings_hold(tmp_path):
         "value": "1 of 2",
         "paper": "",
     }
+
+
+def test_a_run_records_the_versions_its_figures_depend_on(tmp_path):
+    import mujoco
+
+    exp = Experiment("wheeled", tmp_path, quick=True)
+    exp.write_results()
+    software = json.loads((tmp_path / "results.json").read_text())["software"]
+    assert software["mujoco"] == mujoco.__version__
+    assert software["python"] == platform.python_version()
+    assert set(software) == {"python", *SOFTWARE}
+    exp.write("a title", [])
+    assert f"mujoco {mujoco.__version__}" in (tmp_path / "report.md").read_text()

@@ -133,6 +133,7 @@ def summarize(task: str, seeds: list[int], per_seed: list[dict[str, Any]], modul
         "orderings": orderings,
         "pooled": pooled,
         "seconds": [r.get("seconds") for r in per_seed],
+        "software": [r.get("software") for r in per_seed],
     }
 
 

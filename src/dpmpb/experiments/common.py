@@ -7,8 +7,10 @@ train, OnlinePBUpdater, AnomalyDetector, Controller, runtime).
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import math
+import platform
 import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -39,6 +41,22 @@ ROLE_BASES = {"data": 0, "tuning": 1_000_000_000, "evaluation": 2_000_000_000}
 """Every seed a run uses lies in the range of its role: recording the data, tuning trials (where any setting of DPMPB or
 a baseline is chosen by looking at a result) and evaluation trials (whose figures are reported and asserted). The
 ranges are disjoint by construction, so no evaluation trial can reuse a tuning or a recording seed."""
+
+
+SOFTWARE = ("dpmpb", "jax", "jaxlib", "mujoco", "numpy", "optax", "gymnasium")
+"""The packages whose versions a run records: a simulated robot's motion depends on its physics engine's release
+(pyproject.toml pins MuJoCo for that reason), a trained model's figures on the numerics'."""
+
+
+def software_versions() -> dict[str, str]:
+    """Python's version and each of `SOFTWARE`'s installed versions ("not installed" where it is not)."""
+    out = {"python": platform.python_version()}
+    for name in SOFTWARE:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
 
 
 @dataclass(frozen=True)
@@ -144,6 +162,7 @@ class Experiment:
         self.out = Path(self.out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.results.setdefault("orderings", {})
+        self.results.setdefault("software", software_versions())
 
     @property
     def data(self) -> Path:
@@ -246,7 +265,9 @@ class Experiment:
         text = (
             f"# {title}\n\n"
             f"{'Quick run (CI size). ' if self.quick else ''}Every figure is also in `results.json`; "
-            f"the run took {self.results['seconds']:.0f} s.\n\n"
+            f"the run took {self.results['seconds']:.0f} s, with "
+            + ", ".join(f"{k} {v}" for k, v in self.results["software"].items())
+            + ".\n\n"
             f"| figure | this run | the paper |\n|---|---|---|\n{rows}\n\n" + "\n\n".join(self.sections) + "\n"
         )
         atomic_write_text(self.out / "report.md", text)
