@@ -259,3 +259,37 @@ def test_bad_input_gives_one_clear_line(trained, workdir, args, expected):
     assert proc.returncode == 2
     assert expected in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+REACHER = """
+signals:
+  - {name: q, kind: state, dim: 10}
+  - {name: tau, kind: control, dim: 2, min: [-1, -1], max: [1, 1]}
+model: {pb_dim: 2, units: [16, 16, 16, 16, 16, 16, 16, 16]}
+env: {entry: "Reacher-v5", observation: {q: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]}, action: {tau: [0, 1]}}
+"""
+
+
+def test_a_gymnasium_mujoco_robot_records_conditions_set_by_env_args(tmp_path):
+    """Gymnasium's Reacher (not written for dpmpb, takes no `condition`): each --condition names a class folder, and
+    --env-arg reaches the robot's constructor (frame_skip 4 against 2: the same commands move the arm further per
+    step); an argument the robot does not take is refused by name."""
+    import numpy as np
+
+    from dpmpb.config import load_config
+    from dpmpb.data import load_dataset
+
+    (tmp_path / "reacher.yaml").write_text(REACHER)
+    common = ["collect", "--env", "Reacher-v5", "--config", "reacher.yaml", "-o", "data", "--steps", "40"]
+    for name, skip in (("fine", 2), ("coarse", 4)):
+        proc = run(*common, "--condition", name, "--env-arg", f"frame_skip={skip}", cwd=tmp_path)
+        assert f"'{name}' names the episodes' class only" in proc.stderr
+    data = load_dataset(tmp_path / "data", load_config(tmp_path / "reacher.yaml"))
+    assert sorted(data.classes) == ["coarse", "fine"]
+    motion = {}
+    for ep in data.episodes:  # Reacher's observation: cos, sin of the two joint angles first
+        angles = np.unwrap(np.arctan2(ep.x[:, 2:4], ep.x[:, 0:2]), axis=0)
+        motion[ep.cls] = float(np.mean(np.abs(np.diff(angles, axis=0))))
+    assert motion["coarse"] > 1.4 * motion["fine"], motion
+    bad = run(*common, "--condition", "x", "--env-arg", "wheel_size=3", cwd=tmp_path, check=False)
+    assert bad.returncode == 2 and "takes no argument 'wheel_size'" in bad.stderr

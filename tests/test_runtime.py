@@ -344,3 +344,38 @@ def test_an_observation_without_its_frame_is_unusable_and_the_command_held():
     report = Runner(robot, IMG, policy=lambda s, k: np.full(2, 0.01 * k)).run(8)
     assert report.stale == 2 and len(report.errors) == 2 and "no frame under 'camera'" in report.errors[0]
     np.testing.assert_array_equal(robot.sent[5], robot.sent[3])
+
+
+FACTORIES = """
+import gymnasium
+from gymnasium import spaces
+import numpy as np
+
+
+class Plain(gymnasium.Env):
+    observation_space = spaces.Box(-1, 1, (1,))
+    action_space = spaces.Box(-1, 1, (1,))
+
+    def __init__(self, gain=1.0):
+        self.gain = gain
+
+
+def plain(gain=1.0):
+    return Plain(gain)
+
+
+def needs_a_module(**kwargs):
+    import dpmpb_no_such_module  # noqa: F401
+"""
+
+
+def test_making_an_env_names_what_is_wrong_and_labels_a_condition_it_does_not_take(tmp_path, monkeypatch, capsys):
+    (tmp_path / "myrobots.py").write_text(FACTORIES)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    env = resolve_env("myrobots:plain", "heavy", gain=2.0)  # no `condition` parameter: made without it
+    assert env.gain == 2.0
+    assert "'heavy' names the episodes' class only" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="takes no argument 'mass'"):
+        resolve_env("myrobots:plain", None, mass=2.0)
+    with pytest.raises(ConfigError, match="needs the Python module 'dpmpb_no_such_module', which is not installed"):
+        resolve_env("myrobots:needs_a_module")

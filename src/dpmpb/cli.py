@@ -645,11 +645,25 @@ def _with_env_section(config, path: Path):
     return config_from_dict(config.model_dump(mode="json") | {"env": raw.get("env", raw)}, str(path))
 
 
+EnvArgOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--env-arg",
+        help="KEY=VALUE argument for making the environment (repeatable; VALUE is YAML), e.g. xml_file=heavy.xml: "
+        "added to the config's env.kwargs.",
+    ),
+]
+
+
 @app.command()
 def collect(
     env: Annotated[str, typer.Option("--env", help="Robot: hand|wheeled|balance, a Gymnasium id or pkg.mod:fn.")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Dataset folder; writes DATA/<condition>/ep*.")],
-    condition: Annotated[str | None, typer.Option(help="Condition name (passed to the environment).")] = None,
+    condition: Annotated[
+        str | None,
+        typer.Option(help="Condition name: the class folder, and passed to an environment that takes it."),
+    ] = None,
+    env_arg: EnvArgOpt = None,
     episodes: Annotated[int, typer.Option(help="Episodes to record.", min=1)] = 1,
     steps: Annotated[int, typer.Option(help="Steps per episode.", min=2)] = 300,
     config: Annotated[
@@ -705,6 +719,7 @@ def collect(
     cfg = load_config(config) if config is not None else _builtin_config(entry)
     if cfg is None:
         raise DpmpbError(f"--env {env!r} is not a built-in robot: give its --config (signals and env section)")
+    cfg = _with_env_args(cfg, env_arg)
     options = _parse_reset(reset)
     if fmt is not None and fmt.lstrip(".") not in ("parquet", "csv", "npz"):
         raise DpmpbError(f"--format must be parquet, csv or npz, got {fmt!r}")
@@ -741,18 +756,34 @@ def collect(
 
 def _parse_reset(items: list[str] | None) -> dict | None:
     """`--reset KEY=VALUE` (VALUE as YAML) -> the env.reset options, or None."""
+    return _key_values("--reset", items, "push_every=25") or None
+
+
+def _key_values(option: str, items: list[str] | None, example: str) -> dict[str, Any]:
+    """`OPTION KEY=VALUE` items (VALUE as YAML) -> {key: value}."""
     import yaml
 
     options = {}
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise DpmpbError(f"--reset {item!r}: write KEY=VALUE (e.g. --reset push_every=25)")
+            raise DpmpbError(f"{option} {item!r}: write KEY=VALUE (e.g. {option} {example})")
         try:
             options[key.strip()] = yaml.safe_load(value)
         except yaml.YAMLError as err:
-            raise DpmpbError(f"--reset {item!r}: VALUE is not valid YAML ({err})") from None
-    return options or None
+            raise DpmpbError(f"{option} {item!r}: VALUE is not valid YAML ({err})") from None
+    return options
+
+
+def _with_env_args(config, items: list[str] | None):
+    """`config` with `--env-arg KEY=VALUE` items added to its `env.kwargs` (the environment's constructor's)."""
+    from dpmpb.config import EnvConfig
+
+    extra = _key_values("--env-arg", items, "frame_skip=4")
+    if not extra:
+        return config
+    env = config.env or EnvConfig()
+    return config.model_copy(update={"env": env.model_copy(update={"kwargs": env.kwargs | extra})})
 
 
 def _parse_refs(items: list[str] | None, config, autoencoders=None) -> dict[str, np.ndarray]:
@@ -807,7 +838,8 @@ def _objective_terms(path: Path, config) -> list:
 def control(
     model_path: ModelArg,
     env: Annotated[str, typer.Option("--env", help="Robot: hand|wheeled|balance, a Gymnasium id or pkg.mod:fn.")],
-    condition: Annotated[str | None, typer.Option(help="Condition passed to the environment.")] = None,
+    condition: Annotated[str | None, typer.Option(help="Condition passed to an environment that takes it.")] = None,
+    env_arg: EnvArgOpt = None,
     pb: Annotated[str | None, typer.Option(help="Hold this PB: a class name, 'mean' or 'current'.")] = None,
     adapt: Annotated[bool, typer.Option("--adapt", help="Run the Online PB Updater beside the controller.")] = False,
     steps: Annotated[int, typer.Option(help="Control steps.", min=1)] = 100,
@@ -841,6 +873,7 @@ def control(
     model = load_model(model_path)
     if env_config is not None:
         model.config = _with_env_section(model.config, env_config)
+    model.config = _with_env_args(model.config, env_arg)
     entry = _entry(env)
     terms = _objective_terms(objective, model.config) if objective is not None else model.config.control.objective
     control_cfg = model.config.control.model_copy(update={"objective": terms})
@@ -1255,6 +1288,7 @@ def ros_collect(
 def ros_sim(
     env: Annotated[str, typer.Option("--env", help="Simulated robot: hand|wheeled|balance, a Gymnasium id or pkg:fn.")],
     condition: Annotated[str | None, typer.Option(help="Condition of the simulated robot.")] = None,
+    env_arg: EnvArgOpt = None,
     config: Annotated[Path | None, typer.Option(help="Config (signals, env and ros sections).")] = None,
     ros_config: RosConfigOpt = None,
     motion: Annotated[
@@ -1275,6 +1309,7 @@ def ros_sim(
     cfg = load_config(config) if config is not None else _builtin_config(entry)
     if cfg is None:
         raise DpmpbError(f"--env {env!r} is not a built-in robot: give its --config (signals, env and ros sections)")
+    cfg = _with_env_args(cfg, env_arg)
     cfg = _with_ros_section(cfg, ros_config, env if env in ("hand", "wheeled", "balance") else _builtin_task(cfg))
     if cfg.ros is None:
         raise DpmpbError(f"--env {env!r}: no topic map; give --ros-config FILE with a ros section (docs/ros.md)")

@@ -373,6 +373,9 @@ class EnvConfig(_Section):
     """Default environment: a registered Gymnasium id or `package.module:callable`."""
     period: PositiveFloat | None = None
     """Control period in seconds (default: the environment's own step)."""
+    kwargs: dict[str, Any] = Field(default_factory=dict)
+    """Keyword arguments for making the environment (`gymnasium.make(entry, **kwargs)` or the callable's), e.g. a
+    Gymnasium MuJoCo robot's `xml_file` or `frame_skip`; `--env-arg KEY=VALUE` adds to them for one command."""
 
 
 class AutoencoderConfig(_Section):

@@ -107,44 +107,95 @@ class Robot(abc.ABC):
         """Release the robot (default: nothing to do)."""
 
 
-def resolve_env(entry: str, condition: str | None = None, **kwargs: Any):
-    """A Gymnasium environment from a registered id or `package.module:callable` (given `condition` if set)."""
+def _unexpected(err: TypeError, name: str) -> bool:
+    """Whether `err` says a callable was given the keyword argument `name` it does not take."""
+    return f"unexpected keyword argument '{name}'" in str(err)
+
+
+def _make_env(entry: str, kwargs: dict[str, Any]):
+    """The environment `entry` made with `kwargs`; an import or argument failure of the maker as a ConfigError."""
     import gymnasium
 
-    extra = dict(kwargs, **({"condition": condition} if condition is not None else {}))
-    if ":" in entry and "/" not in entry.split(":")[0]:
-        module_name, _, attr = entry.partition(":")
-        try:
-            factory = getattr(importlib.import_module(module_name), attr)
-        except (ImportError, AttributeError) as err:
-            raise ConfigError(f"--env {entry!r}: cannot import {attr!r} from {module_name!r} ({err})") from None
-        env = factory(**extra)
-    else:
+    try:
+        if ":" in entry and "/" not in entry.split(":")[0]:
+            module_name, _, attr = entry.partition(":")
+            try:
+                factory = getattr(importlib.import_module(module_name), attr)
+            except (ImportError, AttributeError) as err:
+                raise ConfigError(f"--env {entry!r}: cannot import {attr!r} from {module_name!r} ({err})") from None
+            return factory(**kwargs)
         import dpmpb.tasks  # noqa: F401  (registers the dpmpb/... ids)
 
         try:
-            env = gymnasium.make(entry, **extra)
+            return gymnasium.make(entry, **kwargs)
         except gymnasium.error.Error as err:
             raise ConfigError(f"--env {entry!r}: {err}") from None
+    except ModuleNotFoundError as err:
+        hint = " (Gymnasium's MuJoCo robots: pip install 'gymnasium[mujoco]')" if err.name == "imageio" else ""
+        raise ConfigError(
+            f"--env {entry!r}: making it needs the Python module {err.name!r}, which is not installed; install it{hint}"
+        ) from None
+    except TypeError as err:
+        given = [k for k in kwargs if _unexpected(err, k)]
+        if not given or given == ["condition"] or given == ["render_mode"]:
+            raise  # the callers below decide about these two
+        raise ConfigError(
+            f"--env {entry!r} takes no argument {given[0]!r} (from env.kwargs or --env-arg): {err}"
+        ) from None
+
+
+def resolve_env(entry: str, condition: str | None = None, **kwargs: Any):
+    """A Gymnasium environment from a registered id or `package.module:callable` (given `condition` if set).
+
+    An environment that takes no `condition` argument (any Gymnasium robot not written for dpmpb) is made without
+    it: the condition then only names the class of what is recorded, and a note on stderr says so.
+    """
+    import gymnasium
+
+    extra = dict(kwargs, **({"condition": condition} if condition is not None else {}))
+    try:
+        env = _make_env(entry, extra)
+    except TypeError as err:
+        if condition is None or not _unexpected(err, "condition"):
+            raise
+        _note_condition_label(entry, condition)
+        env = _make_env(entry, kwargs)
     if not isinstance(env, gymnasium.Env):
         raise RobotError(f"--env {entry!r} returned a {type(env).__name__}, not a gymnasium.Env")
     return env
 
 
-def resolve_robot_env(entry: str, condition: str | None, config: Config):
-    """`resolve_env` for `config`'s robot; with image signals in `render_mode="rgb_array"`.
+_NOTED: set[tuple[str, str]] = set()
 
-    A camera missing from the observation is then rendered; an env factory without that parameter is made without it
-    (and `GymRobot` refuses it if it has no frames).
+
+def _note_condition_label(entry: str, condition: str) -> None:
+    """Say once per environment and condition that the condition is a label only."""
+    import sys
+
+    if (entry, condition) not in _NOTED:
+        _NOTED.add((entry, condition))
+        print(
+            f"note: --env {entry!r} takes no 'condition' argument; {condition!r} names the episodes' class only "
+            "(set what differs between conditions with --env-arg KEY=VALUE or the config's env.kwargs)",
+            file=sys.stderr,
+        )
+
+
+def resolve_robot_env(entry: str, condition: str | None, config: Config):
+    """`resolve_env` for `config`'s robot, made with the config's `env.kwargs` (and `render_mode="rgb_array"`).
+
+    The render mode is asked for only with image signals: a camera missing from the observation is then rendered; an
+    env factory without that parameter is made without it (and `GymRobot` refuses it if it has no frames).
     """
+    kwargs = dict(config.env.kwargs) if config.env is not None else {}
     if not config.images:
-        return resolve_env(entry, condition)
+        return resolve_env(entry, condition, **kwargs)
     try:
-        return resolve_env(entry, condition, render_mode="rgb_array")
+        return resolve_env(entry, condition, **kwargs, render_mode="rgb_array")
     except TypeError as err:
-        if "render_mode" not in str(err):
+        if not _unexpected(err, "render_mode"):
             raise
-        return resolve_env(entry, condition)
+        return resolve_env(entry, condition, **kwargs)
 
 
 class GymRobot(Robot):
