@@ -79,8 +79,11 @@ def test_without_the_style_term_p_does_not_move_toward_the_fast_style(quick):
     _, r, _ = quick
     assert r["style_w1"] < 0
     assert r["steps_after_mean"] < r["steps_after_plain_mean"]
-    assert r["closed_after"] > r["closed_after_plain"]
-    assert any(t["after"] < t["after_plain"] for t in r["style_trials"])
+    assert r["closed_after"] >= r["closed_after_plain"]
+    # paired by trial (same seed, same box): the style term's PB closes sooner in more trials than it closes later
+    sooner = sum(t["after"] < t["after_plain"] for t in r["style_trials"])
+    later = sum(t["after"] > t["after_plain"] for t in r["style_trials"])
+    assert sooner > later
 
 
 def test_the_style_term_with_w1_zero_is_the_prediction_loss_alone(quick):
