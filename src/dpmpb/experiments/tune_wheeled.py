@@ -73,7 +73,9 @@ GRID = {"horizon": (8, 16), "gamma_max": (1.0, 2.0), "n_epoch": (3, 10)}
 """The settings tried for both arms (the shipped config's horizon 8, gamma_max 1.0 and 3 epochs among them).
 `--restarts 8` adds `ControlConfig.restarts` (0 or 8) as a further dimension: on these tuning trials that chose 8
 restarts for both arms (58 and 55 of 72), but at the fresh evaluation seeds 15-17 those controllers did no better
-than the plain command (docs/results.md), so the shipped config keeps the warm start alone."""
+than the plain command (docs/results.md), so the shipped config keeps the warm start alone. `--weights 1 3` at
+seeds 100-103 (96 tuning trials): w1 = 0.3, 1 and 0 all 60/96 at their best settings, w1 = 3 56, the plain command
+52: no weight beats w1 = 0, so the shipped config keeps the paper's 0.3."""
 
 
 def physics_table(n: int, first: int = 1000, floors: tuple[str, ...] = ("room", "corridor", "hall")) -> None:

@@ -48,7 +48,10 @@ starts besides the warm one) lets the search reach such plans: in `tune_wheeled 
 restarts (w1 = 0.3: 58/72, w1 = 0: 55/72, against 49 without). Evaluated as decided beforehand at the fresh
 experiment seeds 15-17 (`docs/results.md`), those controllers did no better than the plain command (133 and 146
 against 132 of 192; the variance term 0 won, 13 lost): the wider search backs at full speed turning with the
-rotation, which the model overrates at those seeds. The shipped controllers keep the warm start alone.
+rotation, which the model overrates at those seeds. The shipped controllers keep the warm start alone. Tuning the
+variance weight too (`tune_wheeled --weights 1 3`, seeds 100-103): w1 = 0.3, 1 and 0 free 60 of 96 tuning trials
+each at their best settings, w1 = 3 56, the plain command 52; at two of the four models every controller frees as
+many as the plain command. The weight is no lever here; the model is.
 """
 
 from __future__ import annotations
