@@ -2,6 +2,7 @@
 model on that one and on the session's well-trained synthetic model (conftest), whose answers are known."""
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -284,6 +285,9 @@ def test_a_gymnasium_mujoco_robot_records_conditions_set_by_env_args(tmp_path):
     for name, skip in (("fine", 2), ("coarse", 4)):
         proc = run(*common, "--condition", name, "--env-arg", f"frame_skip={skip}", cwd=tmp_path)
         assert f"'{name}' names the episodes' class only" in proc.stderr
+    long = run(*common[:-1], "60", "--condition", "long", cwd=tmp_path)  # Reacher's time limit: 50 steps
+    assert "50 steps (the robot ended the episode" in long.stderr + long.stdout
+    shutil.rmtree(tmp_path / "data" / "long")
     data = load_dataset(tmp_path / "data", load_config(tmp_path / "reacher.yaml"))
     assert sorted(data.classes) == ["coarse", "fine"]
     motion = {}

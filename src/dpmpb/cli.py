@@ -751,7 +751,8 @@ def collect(
             entry, cfg, condition, episodes, steps, output, factory, seed, realtime, rep, options, suffix
         )
     for path, report in results:
-        rep.info(f"{path}: {report.steps} steps" + (" (interrupted)" if report.interrupted else ""))
+        ended = " (the robot ended the episode: terminated or truncated)" if report.ended_by_robot else ""
+        rep.info(f"{path}: {report.steps} steps" + (" (interrupted)" if report.interrupted else "") + ended)
 
 
 def _parse_reset(items: list[str] | None) -> dict | None:

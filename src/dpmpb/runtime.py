@@ -846,6 +846,7 @@ def summary(model, terms, runner: Runner, report: RunReport, refs: dict | None =
         "anomalies": len(report.anomalies),
         "errors": len(report.errors),
         "interrupted": report.interrupted,
+        "ended_by_robot": report.ended_by_robot,
     }
     if runner.background is not None:
         out.update(pb_class=runner.background.cls, pb=np.round(np.asarray(runner.background.p, float), 6).tolist())
