@@ -349,7 +349,6 @@ def test_an_observation_without_its_frame_is_unusable_and_the_command_held():
 FACTORIES = """
 import gymnasium
 from gymnasium import spaces
-import numpy as np
 
 
 class Plain(gymnasium.Env):

@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import abc
 import contextlib
+import functools
 import importlib
 import queue
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -112,6 +114,10 @@ def _unexpected(err: TypeError, name: str) -> bool:
     return f"unexpected keyword argument '{name}'" in str(err)
 
 
+_RETRIED_WITHOUT = ("condition", "render_mode")
+"""Arguments that dpmpb adds itself and that an environment may not take: made again without them."""
+
+
 def _make_env(entry: str, kwargs: dict[str, Any]):
     """The environment `entry` made with `kwargs`; an import or argument failure of the maker as a ConfigError."""
     import gymnasium
@@ -136,9 +142,9 @@ def _make_env(entry: str, kwargs: dict[str, Any]):
             f"--env {entry!r}: making it needs the Python module {err.name!r}, which is not installed; install it{hint}"
         ) from None
     except TypeError as err:
-        given = [k for k in kwargs if _unexpected(err, k)]
-        if not given or given == ["condition"] or given == ["render_mode"]:
-            raise  # the callers below decide about these two
+        given = [k for k in kwargs if k not in _RETRIED_WITHOUT and _unexpected(err, k)]
+        if not given:
+            raise  # not an argument of ours, or one that `resolve_env` / `resolve_robot_env` retry without
         raise ConfigError(
             f"--env {entry!r} takes no argument {given[0]!r} (from env.kwargs or --env-arg): {err}"
         ) from None
@@ -165,20 +171,14 @@ def resolve_env(entry: str, condition: str | None = None, **kwargs: Any):
     return env
 
 
-_NOTED: set[tuple[str, str]] = set()
-
-
+@functools.cache
 def _note_condition_label(entry: str, condition: str) -> None:
     """Say once per environment and condition that the condition is a label only."""
-    import sys
-
-    if (entry, condition) not in _NOTED:
-        _NOTED.add((entry, condition))
-        print(
-            f"note: --env {entry!r} takes no 'condition' argument; {condition!r} names the episodes' class only "
-            "(set what differs between conditions with --env-arg KEY=VALUE or the config's env.kwargs)",
-            file=sys.stderr,
-        )
+    print(
+        f"note: --env {entry!r} takes no 'condition' argument; {condition!r} names the episodes' class only "
+        "(set what differs between conditions with --env-arg KEY=VALUE or the config's env.kwargs)",
+        file=sys.stderr,
+    )
 
 
 def resolve_robot_env(entry: str, condition: str | None, config: Config):
@@ -187,7 +187,7 @@ def resolve_robot_env(entry: str, condition: str | None, config: Config):
     The render mode is asked for only with image signals: a camera missing from the observation is then rendered; an
     env factory without that parameter is made without it (and `GymRobot` refuses it if it has no frames).
     """
-    kwargs = dict(config.env.kwargs) if config.env is not None else {}
+    kwargs = config.env.kwargs if config.env is not None else {}
     if not config.images:
         return resolve_env(entry, condition, **kwargs)
     try:
