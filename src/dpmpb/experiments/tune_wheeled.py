@@ -19,7 +19,8 @@ under `DIR/seed-S/`, reused by a second run with the same sizes). `--weights 1 3
 weights over the same grid; `--physics 64` prints instead the fixed-command table after the rotation by which the
 env's caster friction and spring were set (`physics_table`); `--plans` prints how the controller's objective ranks
 fixed plans after the rotation at several variance weights beside what each plan does on the robot (`plan_table`,
-into `DIR/plans.json`). Put the chosen settings into
+into `DIR/plans.json`); `--calibration` prints the model's prediction of straight back after a turn beside what the
+robot does (`calibration_table`, into `DIR/calibration.json`). Put the chosen settings into
 `configs/wheeled.yaml` (`control`, the w1 = 0.3 arm) and `experiments/wheeled.py` (`NO_VARIANCE_CONTROL`).
 """
 
@@ -146,6 +147,75 @@ def plan_table(out: Path, seeds: list[int], trials: int, quick: bool = False) ->
     return table
 
 
+SHORT_TURN = 6
+"""Steps of the short turn in place (1.2 s, a quarter to a third of a turn) that `calibration_table` sets beside the
+scenario's full rotation: a turn as long as the recorded data's (`MotionDesign.turn_hold`)."""
+
+
+def _after_turn(seed: int, steps: int | None) -> tuple[Any, np.ndarray, np.ndarray]:
+    """The room env at `seed` after a turn: (env, the last observation, the turn's rows `(s[t], u[t])`).
+
+    The scenario's full rotation (`steps` None), or `steps` of turning in place at a rate drawn from `seed`, then
+    `STOP_STEPS` of standing; the rows warm a model up as the rotation's prelude does.
+    """
+    env = wheeled.make("room")
+    if steps is None:
+        obs, info = env.reset(seed=seed, options={"scenario": "after_rotation"})
+        return env, obs, W.prelude_rows(info)
+    obs, _ = env.reset(seed=seed)
+    rate = float(np.random.default_rng(seed).uniform(*wheeled.ROTATION_SPEED))
+    rows = []
+    for u in [np.array([0.0, rate])] * steps + [np.zeros(2)] * wheeled.STOP_STEPS:
+        rows.append(np.concatenate([obs, u]))
+        obs = env.step(u)[0]
+    return env, obs, np.array(rows, np.float32)
+
+
+def calibration_table(out: Path, seeds: list[int], trials: int, quick: bool = False) -> dict[str, Any]:
+    """Whether the model knows how often straight back sticks after a turn: its prediction against the robot.
+
+    For every development seed's model (as `trained` trains it) and its tuning trials, after the scenario's full
+    rotation and after a `SHORT_TURN`-step turn: the model's open-loop mean and sd of w_trans over steps 3 to N of
+    straight back (the room's online PB, the control horizon N), and the robot's mean w_trans over the same steps
+    when it is sent straight back, with the spread of that mean over the trials and the trials stuck (still above
+    -0.07 m/s over the last 3 steps). A calibrated model's mean matches the robot's, and its sd the spread.
+    """
+    table: dict[str, Any] = {}
+    for seed in seeds:
+        model, p, exp = trained(out / f"seed-{seed}", seed, quick)
+        warm, n = W.Warmup(model), model.config.control.horizon
+        std, mean = model.normalizer.std[0], model.normalizer.mean[0]
+        back = np.tile(W.W_REF_ORIG, (n, 1)).astype(np.float32)
+        rows = {}
+        for name, steps in (("after the full rotation", None), (f"after {SHORT_TURN} steps of turning", SHORT_TURN)):
+            predicted, sd, robot = [], [], []
+            for ts in exp.seeds.tuning(trials):
+                env, obs, turn = _after_turn(ts, steps)
+                rollout = warm.plan_rollout(warm(turn, p["room"]), obs, p["room"], back)
+                predicted.append(np.asarray(rollout.s[3:, 0]) * std + mean)
+                sd.append(np.sqrt(np.asarray(rollout.var[3:, 0])) * std)
+                robot.append([env.step(W.W_REF_ORIG)[0][0] for _ in range(n)][2:])
+                env.close()
+            robot = np.array(robot)
+            rows[name] = {
+                "predicted_mean": float(np.mean(predicted)),
+                "predicted_sd": float(np.mean(sd)),
+                "robot_mean": float(robot.mean()),
+                "robot_spread": float(robot.mean(1).std()),
+                "stuck": int(np.sum(robot[:, -3:].mean(1) > -0.07)),
+                "trials": len(robot),
+            }
+            r = rows[name]
+            print(
+                f"seed {seed} {name:28s}: w_trans of straight back, steps 3-{n}: model {r['predicted_mean']:+.3f} "
+                f"(sd {r['predicted_sd']:.3f}), robot {r['robot_mean']:+.3f} (spread {r['robot_spread']:.3f}; "
+                f"stuck {r['stuck']}/{r['trials']})",
+                flush=True,
+            )
+        table[seed] = rows
+    return table
+
+
 def _fixed_trial(plan, seed: int, floor: str = "room") -> bool:
     """Whether the fixed command `plan(k)` backs the base more than `SUCCESS_BACK` m after the rotation at `seed`."""
     env = wheeled.make(floor)
@@ -252,6 +322,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--restarts", type=int, nargs="*", default=[], help="control.restarts to try besides 0")
     ap.add_argument("--physics", type=int, metavar="N", help="print the fixed-command table over N env seeds, only")
     ap.add_argument("--plans", action="store_true", help="print the objective's ranking of fixed plans (plan_table)")
+    ap.add_argument("--calibration", action="store_true", help="print the model's backing against the robot's")
     a = ap.parse_args(argv)
     if any(r <= 0 for r in a.restarts):
         ap.error(f"--restarts {a.restarts}: give positive numbers of restarts (0, the warm start alone, is always in)")
@@ -264,10 +335,10 @@ def main(argv: list[str] | None = None) -> None:
             f"--seeds {reserved}: experiment seeds below {FIRST_DEVELOPMENT_SEED} are kept for evaluation "
             "(docs/results.md has used 5-20); develop at 100 or above"
         )
-    if a.plans:
-        table = plan_table(a.out, a.seeds, a.trials, a.quick)
+    if a.plans or a.calibration:
+        table = (plan_table if a.plans else calibration_table)(a.out, a.seeds, a.trials, a.quick)
         a.out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(a.out / "plans.json", json.dumps(table, indent=2) + "\n")
+        atomic_write_text(a.out / ("plans.json" if a.plans else "calibration.json"), json.dumps(table, indent=2) + "\n")
         return
     if a.train_only:
         for seed in a.seeds:

@@ -51,7 +51,10 @@ against 132 of 192; the variance term 0 won, 13 lost): the wider search backs at
 rotation, which the model overrates at those seeds. The shipped controllers keep the warm start alone. Tuning the
 variance weight too (`tune_wheeled --weights 1 3`, seeds 100-103): w1 = 0.3, 1 and 0 free 60 of 96 tuning trials
 each at their best settings, w1 = 3 56, the plain command 52; at two of the four models every controller frees as
-many as the plain command. The weight is no lever here; the model is.
+many as the plain command. The weight is no lever here; the model is: `tune_wheeled --calibration` shows the
+models of development seeds 101-103 expecting straight back after a turn to go 1.4-2.2 times as fast as the robot
+does on average (-0.12 to -0.16 m/s against -0.07 to -0.09), with too small a spread, after a full rotation and after
+a turn as short as the data's alike; only seed 100's is about right (docs/results.md).
 """
 
 from __future__ import annotations
