@@ -8,7 +8,9 @@ the tests' data are seed 5, looked at by no choice.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes.util
+import fcntl
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -20,7 +22,31 @@ import pytest
 
 from dpmpb import synthetic
 from dpmpb.data import load_dataset
+from dpmpb.modelfile import load_model, save_model
 from dpmpb.trainer import train
+
+
+def trained_once(tmp_path_factory, name: str, make):
+    """`make()`'s model, trained by one of the test run's workers and loaded from its model file by the others.
+
+    Under pytest-xdist every worker runs the session fixtures itself, so each of the run's workers would train the
+    same model again (a minute each); the first one to ask trains it and saves it into the folder the run's
+    workers share, while the others wait on a lock and load the file (the model file's round trip keeps
+    everything, tests/test_modelfile.py). Without workers (DPMPB_TEST_WORKERS=0) it just trains.
+    """
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return make()
+    shared = tmp_path_factory.getbasetemp().parent  # this run's folder, above the workers' own
+    path = shared / f"{name}.safetensors"
+    with open(shared / f"{name}.lock", "w") as lock, contextlib.ExitStack() as unlock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        unlock.callback(fcntl.flock, lock, fcntl.LOCK_UN)
+        if path.exists():
+            return load_model(path)
+        model = make()
+        save_model(model, path)
+        return model
+
 
 TRAIN_OVERRIDES = {"epochs": 40, "seed": 0}
 
@@ -42,9 +68,9 @@ def syn_dataset(syn_root, syn_config):
 
 
 @pytest.fixture(scope="session")
-def syn_model(syn_dataset, syn_config):
+def syn_model(syn_dataset, syn_config, tmp_path_factory):
     """A DPMPB trained on the synthetic masses (structure selection included)."""
-    return train(syn_dataset, syn_config)
+    return trained_once(tmp_path_factory, "syn_model", lambda: train(syn_dataset, syn_config))
 
 
 IMAGE_TRAIN = {"epochs": 40, "seed": 0}
@@ -62,9 +88,9 @@ def img_config():
 
 
 @pytest.fixture(scope="session")
-def img_model(img_root, img_config):
+def img_model(img_root, img_config, tmp_path_factory):
     """A DPMPB seeing the camera plant only through its frames: autoencoder, structure selection, PB."""
-    return train(load_dataset(img_root, img_config), img_config)
+    return trained_once(tmp_path_factory, "img_model", lambda: train(load_dataset(img_root, img_config), img_config))
 
 
 HAND_OBJECTS = ("none", "hammer")
@@ -107,9 +133,16 @@ def hand_config():
 
 
 @pytest.fixture(scope="session")
-def hand_model(hand_root, hand_config):
-    """A DPMPB of the flexible hand (the shipped network size) that recognises the hammer: ROS, recognition tests."""
-    return train(load_dataset(hand_root, hand_config), hand_config)
+def hand_model(hand_config, tmp_path_factory, request):
+    """A DPMPB of the flexible hand (the shipped network size) that recognises the hammer: ROS, recognition tests.
+
+    Its data (`hand_root`) are recorded only by the worker that trains it.
+    """
+
+    def make():
+        return train(load_dataset(request.getfixturevalue("hand_root"), hand_config), hand_config)
+
+    return trained_once(tmp_path_factory, "hand_model", make)
 
 
 @pytest.fixture
