@@ -267,3 +267,19 @@ def test_marking_disturbances_teaches_the_motion_after_them(tmp_path):
         err[name] = {"after": np.mean(after), "between": np.mean(between)}
     assert err["marked"]["between"] < 0.85 * err["unmarked"]["between"], err
     assert err["marked"]["after"] < 0.95 * err["unmarked"]["after"], err
+
+
+@pytest.mark.parametrize("latent", [2, 8])
+def test_episodes_read_with_another_config_are_refused_by_name(tmp_path, latent):
+    """Episodes read for an image latent of 4 and trained with another latent: one error naming the episode and
+    what to do, before anything trains (it was a shape error from deep inside the trainer)."""
+    root = synthetic.make_image_dataset(tmp_path / "data", episodes=2, steps=40, seed=1)
+    dataset = load_dataset(root, synthetic.image_config(latent=4))  # z 4 + tau 2 columns
+    other = synthetic.image_config(latent=latent)
+    expected = (
+        rf"ep00\.npz: the episode has 6 columns, but the config's signals need {latent + 2} \(z {latent}, tau 2\)"
+    )
+    with pytest.raises(DpmpbError, match=expected + ".*load_dataset"):
+        train(dataset, other)
+    with pytest.raises(DpmpbError, match="read with another config"):
+        structure_selection(dataset, other)

@@ -239,6 +239,23 @@ def encode_frames(episode: Episode, config: Config, encoders: Mapping[str, Frame
     return replace(episode, x=x)
 
 
+def check_columns(dataset: Dataset, config: Config) -> None:
+    """Refuse episodes read with another config: each episode's `x` must have the columns of `config`'s signals.
+
+    A dataset is read for one config (`load_dataset`): an image signal's latent or a signal's dim decides its columns.
+    """
+    need = config.s_dim + config.u_dim
+    for e in dataset.episodes:
+        if e.x.ndim != 2 or e.x.shape[1] != need:
+            got = e.x.shape[1] if e.x.ndim == 2 else f"shape {e.x.shape}"
+            signals = ", ".join(f"{s.name} {s.dim}" for s in config.ordered)
+            raise DataError(
+                f"{e.path or e.name}: the episode has {got} columns, but the config's signals need {need} ({signals}); "
+                "it was read with another config (another image latent or signal dim): read the episodes again with "
+                "load_dataset(root, config) for this config"
+            )
+
+
 def load_dataset(root: str | Path, config: Config, encoders: Mapping[str, FrameEncoder] | None = None) -> Dataset:
     """Read `root/<class>/<episode>.{csv,parquet,npz}`; classes and episodes sorted by name.
 

@@ -30,7 +30,7 @@ from dpmpb import images, network, pbspace
 from dpmpb.anomaly import AnomalyDetector
 from dpmpb.autoencoder import Autoencoder
 from dpmpb.config import Config
-from dpmpb.data import Dataset, Normalizer
+from dpmpb.data import Dataset, Normalizer, check_columns
 from dpmpb.errors import DpmpbError
 from dpmpb.losses import batch_loss, persistence_mse
 from dpmpb.model import Model, make_layout
@@ -301,6 +301,7 @@ def _prepare(dataset: Dataset, config: Config, reporter: Reporter) -> _Prepared:
     cfg = config.train
     if not dataset.episodes:
         raise DpmpbError("no episodes to train on")
+    check_columns(dataset, config)
     train_idx, val_idx = split_validation(dataset, cfg.val_fraction, cfg.seed)
     # Image signals (SPEC 11): their autoencoders first, on the same split, then every episode with its latents.
     autoencoders, dataset = images.prepare(dataset, config, train_idx, val_idx, reporter)
