@@ -8,7 +8,6 @@ the tests' data are seed 5, looked at by no choice.
 
 from __future__ import annotations
 
-import contextlib
 import ctypes.util
 import fcntl
 import os
@@ -38,9 +37,8 @@ def trained_once(tmp_path_factory, name: str, make):
         return make()
     shared = tmp_path_factory.getbasetemp().parent  # this run's folder, above the workers' own
     path = shared / f"{name}.safetensors"
-    with open(shared / f"{name}.lock", "w") as lock, contextlib.ExitStack() as unlock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        unlock.callback(fcntl.flock, lock, fcntl.LOCK_UN)
+    with open(shared / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
         if path.exists():
             return load_model(path)
         model = make()

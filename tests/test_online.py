@@ -279,3 +279,19 @@ def test_marked_rows_are_never_predicted_by_an_update(syn_model):
     list(plain.stream(x[:60]))
     np.testing.assert_array_equal(plain.window_starts(), np.arange(n_max - 60, n_max - width + 1))
     assert results[-1].loss is not None
+
+
+def test_fitting_p_to_episodes_read_with_another_config_is_refused_by_name(syn_model, tmp_path):
+    """Episodes read with another config (4 columns) given to the 6-column model's PB fitting and prediction loss:
+    the error names the episode file and says to read it again, instead of a broadcast error from the padding."""
+    from dpmpb.data import load_dataset
+
+    root = synthetic.make_image_dataset(tmp_path / "data", episodes=1, steps=40, seed=1)
+    dataset = load_dataset(root, synthetic.image_config(latent=2))  # z 2 + tau 2 columns
+    expected = r"ep00\.npz: the episode has 4 columns, but the config's signals need 6 .*load_dataset"
+    with pytest.raises(DataError, match=expected):
+        list(fit_episode_pbs(syn_model, dataset.episodes))
+    with pytest.raises(DataError, match=expected):
+        fit_pb(syn_model, dataset)
+    with pytest.raises(DataError, match=expected):
+        prediction_loss(syn_model, dataset, syn_model.p)

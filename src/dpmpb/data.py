@@ -243,6 +243,8 @@ def check_columns(dataset: Dataset, config: Config) -> None:
     """Refuse episodes read with another config: each episode's `x` must have the columns of `config`'s signals.
 
     A dataset is read for one config (`load_dataset`): an image signal's latent or a signal's dim decides its columns.
+    The trainer checks before anything else reads the episodes (the autoencoders, the normaliser), and every cut
+    into windows (`windows.dataset_windows`: PB fitting, prediction losses) checks again.
     """
     need = config.s_dim + config.u_dim
     for e in dataset.episodes:

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 
 from dpmpb.config import Config
-from dpmpb.data import Dataset, Normalizer
+from dpmpb.data import Dataset, Normalizer, check_columns
 from dpmpb.errors import DpmpbError
 
 
@@ -55,8 +55,9 @@ def dataset_windows(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(`pack`'s padded episodes, `window_index` over them) for `config`'s training window, disturbed rows honoured.
 
-    Raises if no window is left.
+    Raises if no window is left, or if the episodes were read with another config (`check_columns`).
     """
+    check_columns(dataset, config)
     t = config.train
     width = t.n_burn + t.n_step + 1
     x, lengths = pack(dataset, normalizer)

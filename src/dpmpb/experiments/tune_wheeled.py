@@ -112,8 +112,9 @@ def plan_table(out: Path, seeds: list[int], trials: int, quick: bool = False) ->
         h = {name: {w: [] for w in PLAN_WEIGHTS} for name in PLANS}
         last = {name: [] for name in PLANS}
         for ts in tuning:
-            obs, info = wheeled.make("room").reset(seed=ts, options={"scenario": "after_rotation"})
-            state = warm(W.prelude_rows(info), p["room"])
+            env, obs, rotation = _after_turn(ts, None)
+            env.close()
+            state = warm(rotation, p["room"])
             for name, plan in PLANS.items():
                 u = np.array([plan(k) for k in range(n)], np.float32)
                 rollout = warm.plan_rollout(state, obs, p["room"], u)
