@@ -216,6 +216,8 @@ def test_training_is_seeded(syn_dataset):
     a, b = train(syn_dataset, cfg), train(syn_dataset, cfg)
     np.testing.assert_array_equal(a.pb, b.pb)
     assert a.report["final_loss"] == b.report["final_loss"]
+    other = train(syn_dataset, synthetic.config(train={"epochs": 2, "structure": "STM", "seed": 1}))
+    assert not np.allclose(a.pb, other.pb)  # the seed is what draws the initialisation (experiments vary it)
 
 
 @pytest.mark.parametrize("option", [{"pb_l2": 0.1}, {"weight_decay": 0.01}, {"dropout": 0.2}, {"pb_lr": 0.003}])

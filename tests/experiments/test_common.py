@@ -10,7 +10,7 @@ from dpmpb import synthetic
 from dpmpb.config import load_config, save_config
 from dpmpb.errors import ConfigError
 from dpmpb.experiments import run_experiment
-from dpmpb.experiments.common import SOFTWARE, Experiment, collect_conditions
+from dpmpb.experiments.common import SOFTWARE, Experiment, collect_conditions, tuning_text
 from dpmpb.tasks import task_config
 
 
@@ -38,6 +38,24 @@ def test_a_users_config_replaces_the_tasks_and_is_kept_with_the_run(tmp_path):
     assert load_config(tmp_path / "run" / "config.yaml") == got and exp.results["config"] == str(tmp_path / "mine.yaml")
     default = Experiment("balance", tmp_path / "shipped")
     assert default.config() == shipped and default.results["config"] == "dpmpb/tasks/configs/balance.yaml"
+
+
+def test_each_experiment_seed_initialises_the_networks_with_its_own_seed(tmp_path):
+    # Several experiment seeds must be several trainings, not several datasets fitted from one initial draw.
+    shipped = task_config("hand")
+    seeds = []
+    for s in (0, 3, 7):
+        exp = Experiment("hand", tmp_path / f"run{s}", seed=s)
+        got = exp.config(train={"epochs": 5})
+        assert got.train.epochs == 5 and load_config(exp.out / "config.yaml").train.seed == got.train.seed
+        assert exp.results["train_seed"] == got.train.seed
+        assert f"networks initialised with train.seed {got.train.seed}" in tuning_text(exp)
+        seeds.append(got.train.seed)
+    assert seeds == [shipped.train.seed, shipped.train.seed + 3, shipped.train.seed + 7]
+    mine = shipped.model_copy(deep=True)
+    mine.train.seed = 40  # a user's own seed is the base that the experiment seed offsets
+    save_config(mine, tmp_path / "mine.yaml")
+    assert Experiment("hand", tmp_path / "own", seed=3, config_file=tmp_path / "mine.yaml").config().train.seed == 43
 
 
 @pytest.mark.parametrize("field", ["signals", "env"])

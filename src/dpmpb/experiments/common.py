@@ -175,6 +175,11 @@ class Experiment:
         `sizes`: the experiment's own settings per section (e.g. `train={"epochs": 40}`), which replace the config's
         (a run's size comes from the experiment, `--quick` or not). The config that runs, sizes included, is written
         to `out/config.yaml` and named in `results.json` ("config", "config_sizes").
+
+        The networks' initialisation seed is the config's `train.seed` plus the experiment seed (`results.json`'s
+        "train_seed"), so that several experiment seeds are several trainings, not several datasets fitted from one
+        draw of the initial weights (a model's calibration depends on that draw: docs/results.md, wheeled). Seed 0
+        trains with the config's own `train.seed`.
         """
         robot = self.config_task or self.task
         shipped = task_config(robot)
@@ -198,13 +203,13 @@ class Experiment:
                         f"dpmpb/tasks/configs/{robot}.yaml ({want}), got {got}; change the other sections "
                         "(model, train, online, control, signal ranges) only"
                     )
-        if sizes:
-            raw = config.model_dump(mode="json")
-            for section, values in sizes.items():
-                raw[section] = raw[section] | values
-            config = config_from_dict(raw, f"{source} with the experiment's sizes {sizes}")
+        raw = config.model_dump(mode="json")
+        for section, values in sizes.items():
+            raw[section] = raw[section] | values
+        raw["train"]["seed"] = init = raw["train"]["seed"] + self.seed
+        config = config_from_dict(raw, f"{source} with the experiment's sizes {sizes} and train.seed {init}")
         save_config(config, self.out / "config.yaml")
-        self.record(config=source, config_sizes=sizes)
+        self.record(config=source, config_sizes=sizes, train_seed=init)
         return config
 
     def record(self, **figures: Any) -> None:
@@ -330,7 +335,13 @@ def tuning_text(exp: Experiment) -> str:
         if isinstance(u, dict) and u["role"] == "evaluation"
     ]
     return (
-        f"Experiment seed {exp.seed}. Tuning (settings chosen by looking at a result, on tuning trials only): "
+        f"Experiment seed {exp.seed}"
+        + (
+            f" (networks initialised with train.seed {exp.results['train_seed']})"
+            if "train_seed" in exp.results
+            else ""
+        )
+        + ". Tuning (settings chosen by looking at a result, on tuning trials only): "
         + ("; ".join(parts) if parts else "none at run time")
         + ". Evaluation (every reported figure and ordering): "
         + ("; ".join(evaluated) if evaluated else "see the figures")

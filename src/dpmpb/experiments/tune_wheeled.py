@@ -15,10 +15,10 @@ arm is the w1 = 0.3 controller with the corridor's PB and is not tuned apart; th
 while turning against are fixed commands without parameters.
 
 It prints a table of successes per setting and arm, the choice, and writes `DIR/tuning.json` (and each seed's model
-under `DIR/seed-S/`, reused by a second run with the same sizes). `--weights 1 3` adds arms with other variance
-weights over the same grid; `--physics 64` prints instead the fixed-command table after the rotation by which the
-env's caster friction and spring were set (`physics_table`); `--plans` prints how the controller's objective ranks
-fixed plans after the rotation at several variance weights beside what each plan does on the robot (`plan_table`,
+under `DIR/seed-S/`, reused by a second run with the same sizes and train seed). `--weights 1 3` adds arms with other
+variance weights over the same grid; `--physics 64` prints instead the fixed-command table after the rotation by which
+the env's caster friction and spring were set (`physics_table`); `--plans` prints how the controller's objective
+ranks fixed plans after the rotation at several variance weights beside what each plan does on the robot (`plan_table`,
 into `DIR/plans.json`); `--calibration` prints the model's prediction of straight back after a turn beside what the
 robot does (`calibration_table`, into `DIR/calibration.json`). Put the chosen settings into
 `configs/wheeled.yaml` (`control`, the w1 = 0.3 arm) and `experiments/wheeled.py` (`NO_VARIANCE_CONTROL`).
@@ -39,7 +39,7 @@ from dpmpb.experiments import wheeled as W
 from dpmpb.experiments.common import Experiment
 from dpmpb.fileio import atomic_write_text
 from dpmpb.modelfile import load_model
-from dpmpb.tasks import wheeled
+from dpmpb.tasks import task_config, wheeled
 
 FIXED_COMMANDS = {
     "straight back": lambda k: (-0.2, 0.0),
@@ -232,13 +232,14 @@ def trained(out: Path, seed: int, quick: bool) -> tuple[Any, dict[str, np.ndarra
     size = W.QUICK if quick else W.FULL
     exp = Experiment("wheeled", out, quick=quick, seed=seed)
     cache = out / "tuning_model.json"
+    key = {"sizes": list(size.__dict__.values()), "train_seed": task_config("wheeled").train.seed + seed}
     if cache.exists() and (out / "model.safetensors").exists():
         saved = json.loads(cache.read_text())
-        if saved["sizes"] == list(size.__dict__.values()):
+        if all(saved.get(k) == v for k, v in key.items()):
             return load_model(out / "model.safetensors"), {k: np.asarray(v) for k, v in saved["p"].items()}, exp
     _, learned = W.learn_floors(exp, size)
     p = {k: np.asarray(v).tolist() for k, v in learned.online_p.items()}
-    atomic_write_text(cache, json.dumps({"sizes": list(size.__dict__.values()), "p": p}) + "\n")
+    atomic_write_text(cache, json.dumps(key | {"p": p}) + "\n")
     return learned.model, learned.online_p, exp
 
 
