@@ -285,3 +285,32 @@ def test_episodes_read_with_another_config_are_refused_by_name(tmp_path, latent)
         train(dataset, other)
     with pytest.raises(DpmpbError, match="read with another config"):
         structure_selection(dataset, other)
+
+
+@pytest.fixture(scope="module")
+def small_root(tmp_path_factory):
+    return synthetic.make_dataset(tmp_path_factory.mktemp("small"), episodes=4, steps=120, seed=3)
+
+
+def test_restore_best_keeps_the_epoch_with_the_lowest_validation_loss(small_root):
+    import jax.numpy as jnp
+
+    from dpmpb.trainer import _Hyper, _prepare, _val_loss
+
+    cfg = synthetic.config(train={"epochs": 40, "structure": "STM", "restore_best": True, "lr": 0.003})
+    model = train(load_dataset(small_root, cfg), cfg)
+    val = [r["val_loss"] for r in model.report["history"]]
+    best = int(np.argmin(val)) + 1
+    assert best < len(val)  # seeded: the validation loss is lowest at epoch 39 of 40, not at the last
+    assert model.report["epoch"] == best and model.report["val_loss"] == min(val)
+    # The weights and PB returned are that epoch's: their validation loss, measured again, is the minimum.
+    data = _prepare(load_dataset(small_root, cfg), cfg, Reporter.quiet())
+    state = {"params": model.params, "pb": jnp.asarray(model.pb)}
+    again = float(_val_loss(_Hyper.of(cfg, model.layout), state, *(jnp.asarray(a) for a in data.val))[0])
+    assert again == pytest.approx(min(val), rel=1e-5) and again != pytest.approx(val[-1], rel=1e-5)
+
+
+def test_restore_best_without_validation_episodes_is_refused_by_name(small_root):
+    cfg = synthetic.config(train={"epochs": 2, "structure": "STM", "restore_best": True, "val_fraction": 0.0})
+    with pytest.raises(DpmpbError, match=r"train.restore_best needs validation episodes.*val_fraction"):
+        train(load_dataset(small_root, cfg), cfg)

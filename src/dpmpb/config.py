@@ -248,6 +248,11 @@ class TrainConfig(_Section):
     """`auto`: choose by structure selection; `STM` / `CTM`: skip it and use that output."""
     select_epochs: PositiveInt | None = None
     """Epochs of the structure-selection run (default: `epochs`)."""
+    restore_best: bool = False
+    """Keep the weights and p_k of the epoch with the lowest validation loss instead of the last epoch's (both in
+    structure selection and in the final training; the report says which epoch). The negative log-likelihood of a
+    model that predicts its variance can rise on held-out episodes while it still falls on the training ones, as the
+    predicted variance shrinks: an over-confident model. Needs validation episodes (`val_fraction > 0`)."""
     std_floor: PositiveFloat = 1e-3
     """Normalisation: floor on each dimension's std, relative to the largest std within the same signal."""
     seed: int = 0

@@ -67,6 +67,8 @@ class FitResult:
     params: Params
     pb: np.ndarray
     history: list[dict[str, float]]
+    epoch: int
+    """The epoch whose weights these are (1-based): the last, or with `train.restore_best` the best on validation."""
     mse_dims: np.ndarray
     """Per-output-dimension MSE at the end (normalised units): over the validation windows (each with its class's
     centroid PB) when there are any, else over up to `MAX_EVAL_WINDOWS` training windows."""
@@ -75,8 +77,8 @@ class FitResult:
 
     @property
     def final_loss(self) -> float:
-        """Training loss of the last epoch."""
-        return self.history[-1]["loss"]
+        """Training loss of the epoch whose weights these are."""
+        return self.history[self.epoch - 1]["loss"]
 
 
 @dataclass(frozen=True)
@@ -172,6 +174,11 @@ def fit(
     class centroid), scored after every epoch.
     """
     cfg = config.train
+    if cfg.restore_best and val is None:
+        raise DpmpbError(
+            f"{label}: train.restore_best needs validation episodes, and there are none; set train.val_fraction > 0 "
+            "with 2+ episodes per class, or train.restore_best: false"
+        )
     hp = _Hyper.of(config, layout)
     n_windows = len(index)
     steps = max(1, math.ceil(n_windows / cfg.batch))
@@ -184,6 +191,7 @@ def fit(
     eval_rows = jnp.asarray(np.sort(rng.permutation(n_windows)[:MAX_EVAL_WINDOWS]))
     val_dev = None if val is None else tuple(jnp.asarray(a) for a in val)
     history = []
+    best = (math.inf, 0, state)
     with reporter.epochs(label, epochs) as advance:
         for epoch in range(epochs):
             perm = rng.permutation(max(n_windows, steps * cfg.batch)) % n_windows
@@ -199,14 +207,20 @@ def fit(
                     "the data for extreme values"
                 )
             history.append(row)
+            if cfg.restore_best and row["val_loss"] < best[0]:
+                best = (row["val_loss"], epoch + 1, state)
             advance(row)
+    chosen = len(history)
+    if cfg.restore_best:
+        _, chosen, state = best
+        reporter.info(f"{label}: restored the weights of epoch {chosen} of {epochs}, the lowest validation loss")
     # L_n on held-out episodes: on training windows an LSTM with a PB per episode can memorise even random inputs.
     if val_dev is None:
         mse = _evaluate(hp, state, x_dev, index_dev, eval_rows)
         scored = np.asarray(gather(x_dev, index_dev[eval_rows], hp.width))
     else:
         mse, scored = _val_loss(hp, state, *val_dev)[1], val[0]
-    return FitResult(state["params"], np.asarray(state["pb"]), history, np.asarray(mse), scored)
+    return FitResult(state["params"], np.asarray(state["pb"]), history, chosen, np.asarray(mse), scored)
 
 
 def signal_losses(config: Config, layout: Layout, mse_dims: np.ndarray) -> dict[str, float]:
@@ -455,9 +469,10 @@ def train(dataset: Dataset, config: Config, reporter: Reporter | None = None) ->
         "persistence": selection.persistence if selection else _persistence(config, result.scored),
         "inferable": {"rule": cfg.inferable, "l_thre": cfg.l_thre, "persistence_ratio": cfg.persistence_ratio},
         "history": result.history,
+        "epoch": result.epoch,
     }
     if val is not None:
-        report["val_loss"] = result.history[-1]["val_loss"]
+        report["val_loss"] = result.history[result.epoch - 1]["val_loss"]
         report["no_change_loss"] = _no_change_loss(val[0], layout, cfg.n_burn)
     model = Model(
         config=config,
