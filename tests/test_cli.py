@@ -59,6 +59,9 @@ def test_train_json(trained, workdir):
     assert trained["classes"] == ["m0.5", "m1", "m2", "m4"]
     assert set(trained["pb_consistency"]) == {"loo_accuracy", "silhouette"}
     assert trained["val_loss"] < 0.8 * trained["no_change_loss"]
+    # The last epoch's weights (train.restore_best off); its validation loss is the one reported.
+    assert [r["epoch"] for r in trained["history"]] == list(range(1, 7)) and trained["epoch"] == 6
+    assert trained["history"][-1]["val_loss"] == trained["val_loss"]
     assert (workdir / "model.safetensors").stat().st_size > 1000
     assert (workdir / "pb.png").read_bytes()[:4] == b"\x89PNG"
 

@@ -152,6 +152,8 @@ def train(
                 "final_loss": r["final_loss"],
                 "val_loss": r.get("val_loss"),
                 "no_change_loss": r.get("no_change_loss"),
+                "epoch": r.get("epoch"),
+                "history": r.get("history", []),
                 "classes": model.classes,
                 "pb_consistency": r["pb_consistency"],
                 "autoencoders": _ae_figures(model),
