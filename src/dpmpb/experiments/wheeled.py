@@ -142,10 +142,12 @@ scenario's counter-clockwise turn (a fixed command, no parameter chosen on resul
 ALPHA = 0.05
 """One-sided significance level of the backing orderings' sign tests."""
 
-NO_VARIANCE_CONTROL: dict[str, Any] = {"horizon": 8, "gamma_max": 1.0, "n_epoch": 3}
+NO_VARIANCE_CONTROL: dict[str, Any] = {"horizon": 8, "gamma_max": 2.0, "n_epoch": 3}
 """The w1 = 0 arm's own controller settings over the config's `control` section (the w1 = 0.3 arm's): each arm got
-the best of the same grid on the same 72 tuning trials at experiment seeds 100-102 (`dpmpb.experiments.tune_wheeled`;
-49/72 for each arm, the plain command 42/72)."""
+the best of the same grid on the same 96 tuning trials at experiment seeds 100-103, networks initialised with
+train.seed 100-103 (`python -m dpmpb.experiments.tune_wheeled --weights 1 3 --seeds 100 101 102 103`, seventh
+session: w1 = 0.3 58/96, w1 = 1 and 3 58, w1 = 0 57, both arms' best at horizon 8, gamma_max 2.0, 3 epochs). Before
+the initialisation followed the experiment seed, w1 = 0's best was gamma_max 1.0 (49/72 at seeds 100-102)."""
 
 METHODS = ("w1_0.3_correct", "w1_0_correct", "w1_0.3_wrong", "plain_command", "plain_turning_against")
 LABELS = {
