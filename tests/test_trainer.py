@@ -171,7 +171,7 @@ def test_a_target_that_structure_selection_drops_is_reported_before_the_final_tr
     assert "noise" not in model.outputs and model.losses["noise"] > cfg.train.l_thre
     (i, text), *_ = [(i, t) for i, (kind, t) in enumerate(rep.events) if kind == "warn" and "objective" in t]
     assert "control.objective[0] (target noise)" in text and f"L_n {model.losses['noise']:.3f} >= l_thre 0.9" in text
-    assert "train.l_thre" in text  # what to do
+    assert "train.l_thre" in text and "list 'noise' in train.keep" in text  # what to do
     final = ("train", f"training ({model.structure})")
     assert [e for e in rep.events if e[0] == "train"] == [("train", "structure selection"), final]
     assert rep.events.index(final) > i  # said before the minutes of the final training

@@ -406,6 +406,8 @@ def unavailable_terms(config: Config, selection: Selection | None, kept: list[st
                         f"raise train.l_thre above {loss:.3f}, train longer or larger, record data from which "
                         f"{term.signal!r} follows, or fix the output with train.structure"
                     )
+                    if sig.kind != "control":
+                        fix = f"list {term.signal!r} in train.keep (always an output, whatever its L_n), " + fix
                 else:
                     why = f"L_n {loss:.3f} is not below {t.persistence_ratio} x its persistence loss {base:.3f}"
                     fix = "set train.inferable: threshold or a larger train.persistence_ratio, or train.structure"

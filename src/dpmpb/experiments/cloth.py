@@ -341,10 +341,10 @@ PAIRS = (
 def run(exp: Experiment, size: Sizes | None = None) -> None:
     """The whole experiment; figures into `exp.results`, the report into `exp.out`."""
     size = size or (QUICK if exp.quick else FULL)
-    # z is the controller's target: structure selection keeps it as an output whatever its L_n (train.keep; at
-    # tuning seed 100, full size, its L_n was 0.208, at l_thre 0.2), a decision made before training.
+    # z and f, the controller's target and penalty, are outputs whatever their L_n (cloth.yaml's train.keep; at
+    # tuning seed 100, full size, z's L_n was 0.208, at l_thre 0.2), a decision made before training.
     config = exp.config(
-        train={"epochs": size.epochs, "select_epochs": size.select_epochs, "keep": ["z"]},
+        train={"epochs": size.epochs, "select_epochs": size.select_epochs},
         autoencoder={"epochs": size.ae_epochs},
     )
     learned = learn(

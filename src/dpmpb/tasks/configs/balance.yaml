@@ -20,9 +20,9 @@ train:                                       # tentative: the runner tunes these
   lr: 0.001
   pb_lr: 0.01
   l_thre: 0.2                                # the paper's: l_ref leaves the output, giving an STM
-  keep: [z]                                  # the ZMP is the controller's target, so always an output (its L_n
-                                             # is still reported): at one seed its L_n was 0.270 > l_thre, and
-                                             # selection dropped the target the controller needs
+  keep: [z, f, l]                            # the ZMP is the controller's target, f and l its smoothness terms,
+                                             # so always outputs (their L_n is still reported): at one seed z's L_n
+                                             # was 0.270 > l_thre, and selection dropped the target it needs
   seed: 0
 
 online:

@@ -27,6 +27,8 @@ train:                                      # tentative: the experiment tunes th
   lr: 0.001
   pb_lr: 0.01
   l_thre: 0.2                               # the paper's: u leaves the output, giving an STM
+  keep: [z, f]                              # the controller's target and penalty, so always outputs (their L_n is
+                                            # still reported; z's was 0.208 at tuning seed 100, at l_thre 0.2)
   seed: 0
 
 online:

@@ -28,6 +28,8 @@ train:
   l_thre: 0.3             # the paper's threshold; its selection removed u from the output (STM)
   structure: auto
   select_epochs: 20
+  keep: [F, theta, l]     # the grasp-keeping objective's targets, so always outputs (their L_n is still reported):
+                          # at experiment seed 1 (quick) selection dropped F (L_n 1.08) and the control step stopped
   seed: 0
 
 online:

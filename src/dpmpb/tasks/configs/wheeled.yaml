@@ -27,6 +27,7 @@ train:
   pb_l2: 0.0001
   l_thre: 0.3             # the paper's threshold; its selection removed u from the output (STM)
   structure: auto
+  keep: [w]               # the controller's target (and the only state): always an output, whatever its L_n
   seed: 0
 
 # The paper adapts p from about 150 steps (30 s) of data.
