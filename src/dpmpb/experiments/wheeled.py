@@ -16,14 +16,14 @@
    the model predicts there (the sd of w_trans for straight back and for a short drive forward first) is probed on
    the same seeds.
 
-Seeds (`Experiment.seeds`): the episodes are recorded at data seeds, the backing trials and the probe run at
-evaluation seeds; the controllers' settings were chosen on tuning trials at experiment seeds 100-102 by
-`dpmpb.experiments.tune_wheeled` (the config's `control` section for the w1 = 0.3 arm, `NO_VARIANCE_CONTROL` for
-the w1 = 0 arm). The data design (`MotionDesign`, `FULL`'s episode count) was developed at experiment seed 100 by
-what the recorded data and the trained model's predictions showed (how many turns are followed by a stuck or a
-free backing; the predicted sd of backing after the rotation), not by backing success. Every claimed ordering is
-recorded with `Experiment.ordering`; the backing orderings are one-sided sign tests on the per-trial success,
-paired by trial seed, at one experiment seed and (`pooled`) over the trials of several.
+Seeds (`Experiment.seeds`): the episodes are recorded at data seeds, the backing trials and the probe run at evaluation
+seeds; the controllers' settings were chosen on tuning trials at experiment seeds 100-103 (networks initialised with
+train.seed 100-103) by `dpmpb.experiments.tune_wheeled` (the config's `control` section for the w1 = 0.3 arm,
+`NO_VARIANCE_CONTROL` for the w1 = 0 arm). The data design (`MotionDesign`, `FULL`'s episode count) was developed at
+experiment seed 100 by what the recorded data and the trained model's predictions showed (how many turns are followed by
+a stuck or a free backing; the predicted sd of backing after the rotation), not by backing success. Every claimed
+ordering is recorded with `Experiment.ordering`; the backing orderings are one-sided sign tests on the per-trial
+success, paired by trial seed, at one experiment seed and (`pooled`) over the trials of several.
 
 Why the variance term does not change the backing here (`python -m dpmpb.experiments.tune_wheeled --plans`, the
 models of experiment seeds 100-102, 24 tuning trials each): the one plan that frees the base on the robot, 0.4 s
@@ -54,7 +54,9 @@ each at their best settings, w1 = 3 56, the plain command 52; at two of the four
 many as the plain command. The weight is no lever here; the model is: `tune_wheeled --calibration` shows the
 models of development seeds 101-103 expecting straight back after a turn to go 1.4-2.2 times as fast as the robot
 does on average (-0.12 to -0.16 m/s against -0.07 to -0.09), with too small a spread, after a full rotation and after
-a turn as short as the data's alike; only seed 100's is about right (docs/results.md).
+a turn as short as the data's alike; only seed 100's is about right (docs/results.md). Another initialisation
+fixes it at about half the draws; with the initialisation drawn per experiment seed, retuned at 100-103 (w1 = 0.3
+58/96, w1 = 0 57) and evaluated at the fresh seeds 18-20, the variance term won 1 and lost 4 of 192 paired trials.
 """
 
 from __future__ import annotations
