@@ -36,7 +36,7 @@ def test_the_report_has_the_figures_and_the_config_that_ran(quick):
     assert "| min distance to z_ref: Correct / Wrong / Random |" in report and "0.082" in report
     ran = load_config(out / "config.yaml")
     assert (ran.train.epochs, ran.train.select_epochs) == (experiment.QUICK.epochs, experiment.QUICK.select_epochs)
-    assert ran.autoencoder.epochs == experiment.QUICK.ae_epochs and ran.train.keep == ["z"]
+    assert ran.autoencoder.epochs == experiment.QUICK.ae_epochs and ran.train.keep == ["z", "f"]
 
 
 def test_every_claimed_ordering_is_recorded_with_both_numbers(quick):

@@ -367,6 +367,7 @@ def test_dpmpb_collect_records_the_policies(tmp_path):
     raw = yaml.safe_load((Path(cloth.__file__).parent / "configs" / "cloth.yaml").read_text())
     raw["signals"] = [s for s in raw["signals"] if s["kind"] != "image"]
     raw["control"]["objective"] = [t for t in raw["control"]["objective"] if t["signal"] != "z"]
+    raw["train"]["keep"] = [n for n in raw["train"]["keep"] if n != "z"]
     config = config_from_dict(raw, "cloth.yaml without z")
     if "test/ClothNumeric-v0" not in gym.registry:
         gym.register("test/ClothNumeric-v0", entry_point=lambda condition: NumericPart(cloth.make(condition)))
