@@ -250,9 +250,10 @@ class TrainConfig(_Section):
     """Epochs of the structure-selection run (default: `epochs`)."""
     restore_best: bool = False
     """Keep the weights and p_k of the epoch with the lowest validation loss instead of the last epoch's (both in
-    structure selection and in the final training; the report says which epoch). The negative log-likelihood of a
-    model that predicts its variance can rise on held-out episodes while it still falls on the training ones, as the
-    predicted variance shrinks: an over-confident model. Needs validation episodes (`val_fraction > 0`)."""
+    structure selection and in the final training; the report says which epoch). The validation loss can rise while
+    the training loss still falls (with a variance output, often as the predicted variance shrinks); early weights
+    can also miss what only later epochs learn, so check what your task needs (README). Needs validation episodes
+    (`val_fraction > 0`)."""
     std_floor: PositiveFloat = 1e-3
     """Normalisation: floor on each dimension's std, relative to the largest std within the same signal."""
     seed: int = 0
