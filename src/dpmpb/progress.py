@@ -137,8 +137,9 @@ class Reporter:
         t = Table(title="training result")
         t.add_column("figure")
         t.add_column("value", justify="right")
-        if r.get("epoch", len(r.get("history", []))) != len(r.get("history", [])):
-            t.add_row("weights of epoch (lowest validation loss)", f"{r['epoch']} of {len(r['history'])}")
+        epochs = len(r.get("history", []))
+        if r.get("epoch", epochs) != epochs:
+            t.add_row("weights of epoch (lowest validation loss)", f"{r['epoch']} of {epochs}")
         t.add_row("final training loss", f"{r['final_loss']:.4f}")
         if "val_loss" in r:
             t.add_row("validation loss", f"{r['val_loss']:.4f}")

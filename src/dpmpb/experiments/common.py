@@ -206,11 +206,15 @@ class Experiment:
         raw = config.model_dump(mode="json")
         for section, values in sizes.items():
             raw[section] = raw[section] | values
-        raw["train"]["seed"] = init = raw["train"]["seed"] + self.seed
+        raw["train"]["seed"] = init = self.train_seed(raw["train"]["seed"])
         config = config_from_dict(raw, f"{source} with the experiment's sizes {sizes} and train.seed {init}")
         save_config(config, self.out / "config.yaml")
         self.record(config=source, config_sizes=sizes, train_seed=init)
         return config
+
+    def train_seed(self, base: int) -> int:
+        """The run's initialisation seed of its networks: `base` (the config's train.seed) + the experiment seed."""
+        return base + self.seed
 
     def record(self, **figures: Any) -> None:
         """Add figures to `results.json`."""

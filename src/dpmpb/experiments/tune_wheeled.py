@@ -232,7 +232,7 @@ def trained(out: Path, seed: int, quick: bool) -> tuple[Any, dict[str, np.ndarra
     size = W.QUICK if quick else W.FULL
     exp = Experiment("wheeled", out, quick=quick, seed=seed)
     cache = out / "tuning_model.json"
-    key = {"sizes": list(size.__dict__.values()), "train_seed": task_config("wheeled").train.seed + seed}
+    key = {"sizes": list(size.__dict__.values()), "train_seed": exp.train_seed(task_config("wheeled").train.seed)}
     if cache.exists() and (out / "model.safetensors").exists():
         saved = json.loads(cache.read_text())
         if all(saved.get(k) == v for k, v in key.items()):
